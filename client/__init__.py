@@ -1,0 +1,1 @@
+"""Client side: the client library, viewers, engine bridges, recorder and latency bench."""

@@ -1,0 +1,3 @@
+from facemocap.cli import main
+
+raise SystemExit(main())

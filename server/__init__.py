@@ -1,0 +1,1 @@
+"""Capture daemon: sources -> detection/tracking -> ONNX landmarks -> filters -> pose -> features -> publish."""

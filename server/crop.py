@@ -1,0 +1,47 @@
+"""The face crop: one similarity transform shared by training, evaluation and the tracker.
+
+A crop is a square of side ``size`` pixels centred on ``center``, rotated by ``angle_deg``
+(counter-clockwise in the image, so an eye line tilted by +a degrees comes out level), resampled
+to ``out`` x ``out``. Training jitters these same three numbers the way the tracker's estimate
+from the previous frame is off, so the model sees at train time exactly what it sees live.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def crop_matrix(center: tuple[float, float], size: float, angle_deg: float, out: int) -> np.ndarray:
+    """2x3 affine matrix mapping image pixels to crop pixels."""
+    scale = out / float(size)
+    m = cv2.getRotationMatrix2D((float(center[0]), float(center[1])), float(angle_deg), scale)
+    # getRotationMatrix2D keeps `center` fixed; move it to the crop's centre.
+    m[0, 2] += out / 2.0 - center[0]
+    m[1, 2] += out / 2.0 - center[1]
+    return m
+
+
+def crop(image: np.ndarray, m: np.ndarray, out: int) -> np.ndarray:
+    return cv2.warpAffine(image, m, (out, out), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def to_crop(points: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return points @ m[:, :2].T + m[:, 2]
+
+
+def from_crop(points: np.ndarray, m: np.ndarray) -> np.ndarray:
+    return to_crop(points, cv2.invertAffineTransform(m))
+
+
+def box_of(points: np.ndarray) -> tuple[float, float, float, float]:
+    """Tight box (x0, y0, x1, y1) of a point set."""
+    x0, y0 = points.min(axis=0)
+    x1, y1 = points.max(axis=0)
+    return float(x0), float(y0), float(x1), float(y1)
+
+
+def eye_line_angle(points68: np.ndarray) -> float:
+    """Roll of the face in degrees from the outer eye corners (36, 45); rotating by it levels the eyes."""
+    d = points68[45] - points68[36]
+    return float(np.degrees(np.arctan2(d[1], d[0])))

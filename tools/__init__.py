@@ -1,0 +1,1 @@
+"""Model tools: render the synthetic dataset, train the landmark regressor, export ONNX, evaluate."""
