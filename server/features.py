@@ -1,0 +1,253 @@
+"""Expression features from 68 landmarks (iBUG 300-W order, image pixels).
+
+* ``openvhead_measures``: the seed's four numbers, exactly as OpenVHead computed them (unclamped), for
+  the Unity bridge. Its "left" eye is landmarks 36-41, the eye on the image's left.
+* ``FeatureExtractor``: eye aspect ratio per eye, eyebrow raise, blink/wink events with hysteresis and an
+  ARKit-named subset in 0..1. ARKit's left/right are the *face's* (Apple: "eyeBlinkRight refers to the
+  face's right eye"), i.e. eyeBlinkRight is landmarks 36-41. Every 0..1 value is measured relative to a
+  per-user neutral face: estimated automatically from the recent history (eyes are open and the mouth
+  closed most of the time), or taken on demand with ``calibrate()``.
+
+All geometric measures are taken in a face-levelled frame (rotated so the outer eye corners are level)
+and divided by the outer-eye-corner distance, so they do not depend on image scale or head roll.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# --- the seed (OpenVHead) --------------------------------------------------------------------------
+
+OPENVHEAD_NAMES = ("leftEyeWid", "rightEyeWid", "mouthWid", "mouthLen")
+
+
+def _d(p: np.ndarray, i: int, j: int) -> float:
+    return float(np.hypot(*(p[i] - p[j])))
+
+
+def openvhead_measures(points68: np.ndarray) -> dict[str, float]:
+    """leftEyeWid, rightEyeWid, mouthWid, mouthLen exactly as the seed (see shared notes)."""
+    p = np.asarray(points68, dtype=np.float64)
+    d_ref = (_d(p, 27, 8) + _d(p, 0, 16)) / 2.0
+    return {
+        "leftEyeWid": 6.0 * ((_d(p, 37, 41) + _d(p, 38, 40)) / (2.0 * d_ref) - 0.02),
+        "rightEyeWid": 6.0 * ((_d(p, 43, 47) + _d(p, 44, 46)) / (2.0 * d_ref) - 0.02),
+        "mouthWid": 1.27 * (_d(p, 51, 57) / d_ref - 0.13) + 0.02,
+        "mouthLen": _d(p, 60, 64) / d_ref,
+    }
+
+
+# --- the product's features ------------------------------------------------------------------------
+
+RIGHT_EYE = (36, 37, 38, 39, 40, 41)   # the face's right eye: on the image's left
+LEFT_EYE = (42, 43, 44, 45, 46, 47)
+
+
+def eye_aspect_ratio(points68: np.ndarray, eye: tuple[int, ...]) -> float:
+    """(|p1-p5| + |p2-p4|) / (2 |p0-p3|) over the eye's six points (Soukupova & Cech 2016)."""
+    p = np.asarray(points68, dtype=np.float64)
+    a, b, c, d, e, f = eye
+    return (_d(p, b, f) + _d(p, c, e)) / (2.0 * max(_d(p, a, d), 1e-9))
+
+
+ARKIT_NAMES = (
+    "eyeBlinkLeft", "eyeBlinkRight", "eyeWideLeft", "eyeWideRight", "jawOpen",
+    "mouthSmileLeft", "mouthSmileRight", "mouthFunnel", "mouthPucker",
+    "browInnerUp", "browDownLeft", "browDownRight", "browOuterUpLeft", "browOuterUpRight",
+)
+FEATURE_NAMES = OPENVHEAD_NAMES + ("earLeft", "earRight", "browRaiseLeft", "browRaiseRight") + ARKIT_NAMES
+EVENT_NAMES = ("blink", "wink_left", "wink_right")
+
+# Raw measures (face-levelled, in outer-eye-corner distances) the 0..1 values are computed from.
+MEASURES = ("earL", "earR", "gap", "width", "liftL", "liftR", "halfL", "halfR",
+            "browInnerL", "browInnerR", "browOuterL", "browOuterR", "browL", "browR")
+# Where the neutral face sits in the recent distribution of each measure: eyes are open most of the
+# time (blinks are ~5% of frames), so a high percentile; the mouth is closed most of the time.
+NEUTRAL_PERCENTILE = {"earL": 70, "earR": 70, "gap": 20}
+
+
+def raw_measures(points68: np.ndarray) -> dict[str, float]:
+    p = np.asarray(points68, dtype=np.float64)
+    axis = p[45] - p[36]
+    iod = max(float(np.hypot(*axis)), 1e-9)
+    c, s = axis / iod
+    # levelled coordinates in eye-corner distances, y up
+    centre = (p[36] + p[45]) / 2.0
+    q = p - centre
+    lv = np.stack([(q[:, 0] * c + q[:, 1] * s), -(-q[:, 0] * s + q[:, 1] * c)], axis=1) / iod
+    mid_x = (lv[51, 0] + lv[57, 0] + lv[62, 0] + lv[66, 0]) / 4.0
+    mouth_y = (lv[51, 1] + lv[57, 1]) / 2.0
+    eye_y_r = lv[36:42, 1].mean()
+    eye_y_l = lv[42:48, 1].mean()
+    return {
+        "earL": eye_aspect_ratio(p, LEFT_EYE), "earR": eye_aspect_ratio(p, RIGHT_EYE),
+        "gap": float(np.hypot(*(lv[62] - lv[66]))),        # inner lip opening
+        "width": float(np.hypot(*(lv[54] - lv[48]))),      # mouth corner to corner
+        "liftL": float(lv[54, 1] - mouth_y), "liftR": float(lv[48, 1] - mouth_y),
+        "halfL": float(lv[54, 0] - mid_x), "halfR": float(mid_x - lv[48, 0]),
+        "browInnerL": float(lv[22, 1] - eye_y_l), "browInnerR": float(lv[21, 1] - eye_y_r),
+        "browOuterL": float(lv[26, 1] - eye_y_l), "browOuterR": float(lv[17, 1] - eye_y_r),
+        "browL": float(lv[22:27, 1].mean() - eye_y_l), "browR": float(lv[17:22, 1].mean() - eye_y_r),
+    }
+
+
+@dataclass
+class FeatureOptions:
+    # Ranges: the change from neutral (in eye-corner distances, or as a fraction for eye ratios) that
+    # maps to 1.0. Rough population figures; the neutral point, not these, is what calibration fixes.
+    closed_ear_fraction: float = 0.3     # a closed eye's EAR as a fraction of its neutral EAR
+    wide_ear_fraction: float = 0.35      # EAR increase (fraction of neutral) for eyeWide = 1
+    jaw_open_range: float = 0.5          # inner-lip gap at jawOpen = 1
+    smile_lift_range: float = 0.08       # corner lift at full smile
+    smile_width_range: float = 0.10      # half-width increase at full smile
+    narrow_fraction: float = 0.25        # mouth-width decrease (fraction of neutral) for pucker/funnel = 1
+    funnel_gap_range: float = 0.12       # lips-apart gap that turns a pucker into a funnel
+    brow_up_range: float = 0.08
+    brow_down_range: float = 0.05
+    # Blink/wink hysteresis on eyeBlink*: an eye closes above `close_at`, reopens below `open_at`.
+    close_at: float = 0.6
+    open_at: float = 0.35
+    wink_min_s: float = 0.12             # one eye closed this long with the other open is a wink
+    # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
+    history: int = 300
+    min_history: int = 10
+    refresh_every: int = 10
+
+
+@dataclass
+class FeatureResult:
+    values: dict[str, float]
+    events: list[str] = field(default_factory=list)
+
+
+def _clip01(x: float) -> float:
+    return float(min(1.0, max(0.0, x)))
+
+
+class FeatureExtractor:
+    """Stateful features for one face: neutral calibration and blink/wink state across frames."""
+
+    def __init__(self, options: FeatureOptions | None = None):
+        self.options = options or FeatureOptions()
+        self._history: deque[np.ndarray] = deque(maxlen=self.options.history)
+        self._neutral: np.ndarray | None = None
+        self._manual = False                  # neutral fixed by calibrate()
+        self._collect: list[np.ndarray] | None = None
+        self._collect_target = 0
+        self._since_refresh = 0
+        self._closed = {"L": False, "R": False}
+        self._episode: dict | None = None    # an eye-closure episode: {"start", "both", "done"}
+        self._t = 0.0
+
+    # -- calibration --------------------------------------------------------------------------------
+    @property
+    def neutral(self) -> dict[str, float] | None:
+        return None if self._neutral is None else dict(zip(MEASURES, map(float, self._neutral)))
+
+    @property
+    def calibration(self) -> str:
+        if self._collect is not None:
+            return "collecting"
+        return "manual" if self._manual else "automatic"
+
+    def calibrate(self, frames: int = 15) -> None:
+        """Take the neutral face from the next ``frames`` frames (median) and keep it fixed."""
+        self._collect, self._collect_target = [], max(1, int(frames))
+
+    def automatic(self) -> None:
+        """Return to the automatic neutral (estimated from the recent history)."""
+        self._manual, self._collect = False, None
+        self._refresh_neutral()
+
+    def reset(self) -> None:
+        """A new face: forget history, neutral (unless set by calibrate) and eye state."""
+        self._history.clear()
+        if not self._manual:
+            self._neutral = None
+        self._closed = {"L": False, "R": False}
+        self._episode = None
+
+    def _refresh_neutral(self) -> None:
+        if not self._history:
+            return
+        h = np.array(self._history)
+        pct = np.array([NEUTRAL_PERCENTILE.get(m, 50) for m in MEASURES], dtype=np.float64)
+        self._neutral = np.array([np.percentile(h[:, i], pct[i]) for i in range(len(MEASURES))])
+
+    # -- per frame ----------------------------------------------------------------------------------
+    def update(self, points68: np.ndarray, timestamp_s: float | None = None) -> FeatureResult:
+        self._t = self._t + 1 / 30 if timestamp_s is None else float(timestamp_s)
+        raw = raw_measures(points68)
+        vec = np.array([raw[m] for m in MEASURES])
+        if self._collect is not None:
+            self._collect.append(vec)
+            if len(self._collect) >= self._collect_target:
+                self._neutral = np.median(np.array(self._collect), axis=0)
+                self._manual, self._collect = True, None
+        if not self._manual:
+            self._history.append(vec)
+            self._since_refresh += 1
+            if (self._neutral is None or len(self._history) <= self.options.min_history
+                    or self._since_refresh >= self.options.refresh_every):
+                self._refresh_neutral()
+                self._since_refresh = 0
+        neutral = self._neutral if self._neutral is not None else vec
+        values = openvhead_measures(points68)
+        values.update(self._expression(raw, dict(zip(MEASURES, neutral))))
+        return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"]))
+
+    def _expression(self, m: dict[str, float], n: dict[str, float]) -> dict[str, float]:
+        o = self.options
+        out = {"earLeft": m["earL"], "earRight": m["earR"],
+               "browRaiseLeft": m["browL"] - n["browL"], "browRaiseRight": m["browR"] - n["browR"]}
+        for side in ("Left", "Right"):
+            s = side[0]
+            ear, ear0 = m[f"ear{s}"], max(n[f"ear{s}"], 1e-6)
+            out[f"eyeBlink{side}"] = _clip01((ear0 - ear) / (ear0 * (1.0 - o.closed_ear_fraction)))
+            out[f"eyeWide{side}"] = _clip01((ear - ear0) / (ear0 * o.wide_ear_fraction))
+            lift = (m[f"lift{s}"] - n[f"lift{s}"]) / o.smile_lift_range
+            widen = (m[f"half{s}"] - n[f"half{s}"]) / o.smile_width_range
+            out[f"mouthSmile{side}"] = _clip01(0.6 * lift + 0.4 * widen)
+            out[f"browOuterUp{side}"] = _clip01((m[f"browOuter{s}"] - n[f"browOuter{s}"]) / o.brow_up_range)
+            out[f"browDown{side}"] = _clip01((n[f"brow{s}"] - m[f"brow{s}"]) / o.brow_down_range)
+        gap = m["gap"] - n["gap"]
+        out["jawOpen"] = _clip01(gap / o.jaw_open_range)
+        narrow = _clip01((n["width"] - m["width"]) / (max(n["width"], 1e-6) * o.narrow_fraction))
+        apart = _clip01(gap / o.funnel_gap_range)
+        out["mouthFunnel"] = narrow * apart
+        out["mouthPucker"] = narrow * (1.0 - apart)
+        inner = ((m["browInnerL"] - n["browInnerL"]) + (m["browInnerR"] - n["browInnerR"])) / 2.0
+        out["browInnerUp"] = _clip01(inner / o.brow_up_range)
+        return out
+
+    def _eye_events(self, blink_left: float, blink_right: float) -> list[str]:
+        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed,
+        'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other stayed open."""
+        o = self.options
+        for side, v in (("L", blink_left), ("R", blink_right)):
+            if self._closed[side] and v < o.open_at:
+                self._closed[side] = False
+            elif not self._closed[side] and v > o.close_at:
+                self._closed[side] = True
+        events: list[str] = []
+        closed_l, closed_r = self._closed["L"], self._closed["R"]
+        if not (closed_l or closed_r):
+            self._episode = None
+            return events
+        if self._episode is None:
+            self._episode = {"start": self._t, "done": False, "other_open": True}
+        ep = self._episode
+        if closed_l and closed_r:
+            if not ep["done"]:
+                events.append("blink")
+            ep["done"] = True
+            return events
+        other = blink_right if closed_l else blink_left
+        ep["other_open"] = ep["other_open"] and other < o.open_at
+        if not ep["done"] and ep["other_open"] and self._t - ep["start"] >= o.wink_min_s - 1e-9:
+            events.append("wink_left" if closed_l else "wink_right")
+            ep["done"] = True
+        return events

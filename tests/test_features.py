@@ -1,0 +1,165 @@
+import numpy as np
+import pytest
+
+from facemocap.server.features import (
+    ARKIT_NAMES, FEATURE_NAMES, FeatureExtractor, LEFT_EYE, RIGHT_EYE, eye_aspect_ratio, openvhead_measures,
+)
+
+
+def face(eye_l=1.0, eye_r=1.0, gap=0.0, brow=0.0, brow_inner=0.0, smile=0.0, narrow=0.0,
+         roll_deg=0.0, scale=1.0, shift=(320.0, 240.0)):
+    """A schematic frontal 68-point face (outer eye corners 100 px apart), y down, with expression knobs:
+    eye openness 0..1 per eye (l = the face's left = image right), inner-lip gap (px), brow raise (px),
+    smile (corner lift px), narrow (mouth-width decrease px)."""
+    p = np.zeros((68, 2))
+    t = np.linspace(-1.2, 1.2, 17)
+    p[0:17] = np.c_[75 * np.sin(t), 110 * np.cos(t) - 40]     # jaw, ear to ear through the chin
+    ramp = np.linspace(0, 1, 5)
+    p[17:22] = np.c_[np.linspace(-65, -15, 5), -36 - brow - brow_inner * ramp]         # face's right brow
+    p[22:27] = np.c_[np.linspace(15, 65, 5), -36 - brow - brow_inner * ramp[::-1]]
+    p[27:31] = np.c_[np.zeros(4), np.linspace(-5, 35, 4)]     # nose ridge
+    p[31:36] = np.c_[np.linspace(-15, 15, 5), [42, 44, 45, 44, 42]]
+    for start, cx, open_ in ((36, -35, eye_r), (42, 35, eye_l)):
+        h = 6.0 * open_
+        p[start:start + 6] = np.c_[cx + np.array([-15, -5, 5, 15, 5, -5]), [0, -h, -h, 0, h, h]]
+    w = 50 - narrow
+    p[48], p[54] = [-w / 2, 70 - smile], [w / 2, 70 - smile]
+    p[49:54] = np.c_[np.linspace(-w / 3, w / 3, 5), [66, 64, 63, 64, 66]]
+    p[55:60] = np.c_[np.linspace(w / 3, -w / 3, 5), [76, 79, 80, 79, 76]]
+    p[60], p[64] = [-w / 2 + 4, 70 - smile], [w / 2 - 4, 70 - smile]
+    p[61:64] = np.c_[np.linspace(-w / 5, w / 5, 3), np.full(3, 70 - gap / 2)]
+    p[65:68] = np.c_[np.linspace(w / 5, -w / 5, 3), np.full(3, 70 + gap / 2)]
+    a = np.radians(roll_deg)
+    r = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return (p * scale) @ r.T + np.asarray(shift)
+
+
+def test_openvhead_measures_match_the_seeds_formulas_on_known_distances():
+    p = np.zeros((68, 2))
+    p[27], p[8] = [0, 0], [0, 100]          # |P27-P8| = 100
+    p[0], p[16] = [-50, 0], [50, 0]         # |P0-P16| = 100  -> d_ref = 100
+    p[37], p[41], p[38], p[40] = [0, 0], [0, 20], [5, 0], [5, 20]      # lids 20 apart
+    p[43], p[47], p[44], p[46] = [0, 0], [0, 10], [5, 0], [5, 10]      # lids 10 apart
+    p[51], p[57] = [0, 0], [0, 30]
+    p[60], p[64] = [0, 0], [40, 0]
+    m = openvhead_measures(p)
+    assert m["leftEyeWid"] == pytest.approx(6 * (40 / 200 - 0.02))
+    assert m["rightEyeWid"] == pytest.approx(6 * (20 / 200 - 0.02))
+    assert m["mouthWid"] == pytest.approx(1.27 * (0.30 - 0.13) + 0.02)
+    assert m["mouthLen"] == pytest.approx(0.40)
+
+
+def test_openvhead_measures_are_unclamped_and_scale_free():
+    closed = openvhead_measures(face(eye_l=0.0, eye_r=0.0))
+    assert closed["leftEyeWid"] < 0                      # 6*(0 - 0.02): the seed does not clamp
+    a, b = openvhead_measures(face()), openvhead_measures(face(scale=2.3, roll_deg=20))
+    assert a == pytest.approx(b)
+
+
+def test_eye_aspect_ratio():
+    p = face(eye_l=1.0, eye_r=0.5)
+    assert eye_aspect_ratio(p, LEFT_EYE) == pytest.approx(12 / 30)
+    assert eye_aspect_ratio(p, RIGHT_EYE) == pytest.approx(6 / 30)
+
+
+def warm(fx, n=40, **kw):
+    for i in range(n):
+        fx.update(face(**kw), i / 30)
+
+
+def test_neutral_face_gives_zero_expression_and_every_name():
+    fx = FeatureExtractor()
+    warm(fx)
+    r = fx.update(face(), 2.0)
+    assert set(r.values) == set(FEATURE_NAMES)
+    for name in ARKIT_NAMES:
+        assert 0.0 <= r.values[name] <= 1.0
+        assert r.values[name] == pytest.approx(0.0, abs=1e-6), name
+    assert r.events == []
+
+
+@pytest.mark.parametrize("knobs, expect", [
+    ({"eye_l": 0.0}, {"eyeBlinkLeft"}),
+    ({"eye_r": 0.0}, {"eyeBlinkRight"}),
+    ({"eye_l": 1.4, "eye_r": 1.4}, {"eyeWideLeft", "eyeWideRight"}),
+    ({"gap": 30.0}, {"jawOpen"}),
+    ({"smile": 8.0}, {"mouthSmileLeft", "mouthSmileRight"}),
+    ({"narrow": 15.0}, {"mouthPucker"}),
+    ({"narrow": 15.0, "gap": 25.0}, {"mouthFunnel", "jawOpen"}),
+    ({"brow": 8.0}, {"browInnerUp", "browOuterUpLeft", "browOuterUpRight"}),
+    ({"brow": -5.0}, {"browDownLeft", "browDownRight"}),
+])
+def test_each_expression_moves_its_own_features(knobs, expect):
+    fx = FeatureExtractor()
+    warm(fx)
+    v = fx.update(face(**knobs, roll_deg=12, scale=1.7), 2.0).values
+    for name in ARKIT_NAMES:
+        if name in expect:
+            assert v[name] > 0.4, (name, v[name])
+        else:
+            assert v[name] < 0.15, (name, v[name])
+
+
+def test_eyebrow_raise_is_signed_relative_to_neutral():
+    fx = FeatureExtractor()
+    warm(fx)
+    assert fx.update(face(brow=6.0), 2.0).values["browRaiseLeft"] == pytest.approx(0.06, abs=0.005)
+    assert fx.update(face(brow=-4.0), 2.1).values["browRaiseRight"] == pytest.approx(-0.04, abs=0.005)
+
+
+def run_eyes(fx, seq, t0=2.0):
+    events = []
+    for i, (l, r) in enumerate(seq):
+        events += fx.update(face(eye_l=l, eye_r=r), t0 + i / 30).events
+    return events
+
+
+def test_blink_is_one_event_even_when_eyes_close_a_frame_apart():
+    fx = FeatureExtractor()
+    warm(fx)
+    seq = [(1, 1), (0.1, 0.7), (0.0, 0.05), (0.0, 0.0), (0.5, 0.3), (1, 1), (1, 1)]
+    assert run_eyes(fx, seq) == ["blink"]
+
+
+def test_wink_needs_the_other_eye_open_and_a_minimum_duration():
+    fx = FeatureExtractor()
+    warm(fx)
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3) == ["wink_left"]
+    assert run_eyes(fx, [(1, 1)] + [(1.0, 0.0)] * 6 + [(1, 1)] * 3, t0=3) == ["wink_right"]
+    assert run_eyes(fx, [(1, 1), (0.0, 1.0), (1, 1), (1, 1)], t0=4) == []     # a twitch, not a wink
+
+
+def test_hysteresis_ignores_flicker_around_one_threshold():
+    fx = FeatureExtractor()
+    warm(fx)
+    # openness 0.6..0.7 puts eyeBlink between open_at and close_at: flicker there is never a closure
+    flicker = [(0.62, 0.62), (0.7, 0.7), (0.6, 0.6)] * 5
+    assert run_eyes(fx, flicker) == []
+    # once closed, reopening only a little (still above open_at) does not start a second blink
+    seq = [(0.0, 0.0), (0.5, 0.5), (0.0, 0.0), (1, 1)]
+    assert run_eyes(fx, seq, t0=5) == ["blink"]
+
+
+def test_automatic_neutral_survives_blinks_and_talking():
+    fx = FeatureExtractor()
+    for i in range(200):
+        blink = i % 40 in (0, 1, 2)
+        fx.update(face(eye_l=0.0 if blink else 1.0, eye_r=0.0 if blink else 1.0,
+                       gap=12.0 * abs(np.sin(i / 3)) if i % 60 < 20 else 0.0), i / 30)
+    v = fx.update(face(), 7.0).values
+    assert v["eyeBlinkLeft"] < 0.05 and v["jawOpen"] < 0.05
+
+
+def test_calibrate_fixes_the_neutral_to_the_users_face():
+    fx = FeatureExtractor()
+    warm(fx)                                   # automatic neutral: plain face
+    fx.calibrate(frames=5)
+    assert fx.calibration == "collecting"
+    for i in range(5):                          # this user's resting face has raised brows
+        fx.update(face(brow=6.0), 3 + i / 30)
+    assert fx.calibration == "manual"
+    assert fx.update(face(brow=6.0), 4.0).values["browInnerUp"] == pytest.approx(0.0, abs=1e-6)
+    warm(fx, n=100)                             # manual neutral does not drift back
+    assert fx.update(face(), 9.0).values["browDownLeft"] > 0.5
+    fx.automatic()
+    assert fx.calibration == "automatic"
