@@ -1,5 +1,605 @@
-"""Subcommands of this part (see facemocap.cli.COMMAND_MODULES). Nothing registered yet."""
+"""``facemocap bench``: end-to-end latency of the daemon with N subscribers, and peers side by side.
+
+The bench starts the daemon (``facemocap serve``) in its own process, so that its CPU and memory are
+its own, attaches subscribers from worker processes, and for each configuration measures over the
+same window: capture → decoded-in-subscriber latency (``e2e``, HDR histogram corrected for
+coordinated omission, see ``latency.py``), published → decoded (``transport``), per-stage pipeline
+times, achieved versus source fps, drops per subscriber, and the daemon's CPU% and RSS. One host,
+one monotonic clock: the daemon stamps frames with ``time.monotonic_ns`` and so do subscribers.
+
+Scenarios: ``steady`` (N subscribers), ``stalled`` (N subscribers plus one that subscribes and never
+reads: the others must not notice), ``churn`` (N subscribers while another joins and leaves in a
+loop), ``queue`` (N subscribers on the lossless queue policy instead of latest-wins).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import logging
+import math
+import multiprocessing as mp
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from facemocap import __version__
+from facemocap.client import bench_peers
+from facemocap.client.latency import SubscriberRecorder, merged, require_hdrh, summary_ms
+
+log = logging.getLogger("facemocap.bench")
+
+SCENARIOS = ("steady", "stalled", "churn", "queue")
+SUBSCRIBERS_PER_PROCESS = 32     # threads per worker; more processes than cores only adds contention
+MAX_WORKER_PROCESSES = 4
+READY_TIMEOUT_S = 60.0           # the daemon may still be loading its model
+SCHEMA = "facemocap.bench/1"
+
+
+@dataclass
+class BenchOptions:
+    source: str = "synthetic"
+    no_pace: bool = False
+    subscribers: list[int] = field(default_factory=lambda: [1, 16, 64])
+    scenarios: list[str] = field(default_factory=lambda: list(SCENARIOS))
+    scenario_subscribers: int = 16        # N for the stalled / churn / queue scenarios
+    duration_s: float = 5.0
+    warmup_s: float = 1.0
+    connect: tuple[str, int] | None = None   # an already running daemon instead of starting one
+    daemon_pid: int | None = None            # its pid, for CPU% / RSS in --connect mode
+    serve_args: list[str] = field(default_factory=list)
+    peers: bool = False
+    peers_video: str | None = None
+    peers_frames: int | None = None
+    peers_python: str | None = None
+
+
+# --- subscribers (worker processes) -----------------------------------------------------------
+
+def _subscriber_thread(host: str, port: int, policy: str, window: dict, rec: SubscriberRecorder,
+                       clients: list, ready: threading.Barrier, errors: list) -> None:
+    from facemocap.client import Client
+    got_first = False
+    try:
+        client = Client(host, port)
+        clients.append(client)
+        for frame in client.subscribe(policy=policy):
+            now = time.monotonic_ns()             # decoded in the subscriber: the end of e2e
+            if not got_first:
+                got_first = True
+                ready.wait(READY_TIMEOUT_S)
+            start, end = window.get("start"), window.get("end")
+            if start is None or now < start:
+                continue
+            if now >= end:
+                break
+            rec.record(frame.frame_id, frame.t_capture_ns, frame.t_published_ns, now, frame.timings_ms)
+    except threading.BrokenBarrierError:
+        errors.append("subscribers were not all ready in time")
+    except Exception as e:  # a failed subscriber is reported with the result, not a traceback
+        errors.append(f"{type(e).__name__}: {e}")
+    finally:
+        if not got_first:
+            ready.abort()
+
+
+def subscriber_worker(host: str, port: int, count: int, policy: str, record_stages: bool, conn) -> None:
+    """Runs in a worker process: ``count`` subscribers, one thread each; talks to the bench over ``conn``.
+
+    Protocol: sends ``"ready"`` once every subscriber has its first frame; receives
+    ``(start_ns, end_ns)``; sends back the list of ``SubscriberRecorder.to_dict()`` and errors.
+    """
+    sys.setswitchinterval(0.0005)   # a woken subscriber should not wait 5 ms for the GIL
+    window: dict = {}
+    clients: list = []
+    errors: list = []
+    recs = [SubscriberRecorder(record_stages=record_stages and i == 0) for i in range(count)]
+    ready = threading.Barrier(count + 1)
+    threads = [threading.Thread(target=_subscriber_thread, daemon=True,
+                                args=(host, port, policy, window, r, clients, ready, errors)) for r in recs]
+    for t in threads:
+        t.start()
+    try:
+        ready.wait(READY_TIMEOUT_S)
+        conn.send("ready")
+    except threading.BrokenBarrierError:
+        conn.send("failed")
+    start, end = conn.recv()
+    window["start"], window["end"] = start, end
+    deadline = time.monotonic() + max(0.0, (end - time.monotonic_ns()) / 1e9) + 5.0
+    for t in threads:
+        t.join(max(0.0, deadline - time.monotonic()))
+    for c in clients:       # unblocks any subscriber still waiting for a frame
+        try:
+            c.close()
+        except Exception:
+            pass
+    conn.send({"recorders": [r.to_dict() for r in recs], "errors": errors})
+    conn.close()
+
+
+class Subscribers:
+    """N subscribers spread over worker processes, measured over one common window."""
+
+    def __init__(self, host: str, port: int, count: int, policy: str):
+        ctx = mp.get_context("spawn")     # portable, and no inherited sockets or threads
+        n_procs = min(MAX_WORKER_PROCESSES, math.ceil(count / SUBSCRIBERS_PER_PROCESS))
+        shares = [count // n_procs + (i < count % n_procs) for i in range(n_procs)]
+        self.conns, self.procs = [], []
+        for i, share in enumerate(shares):
+            here, there = ctx.Pipe()
+            p = ctx.Process(target=subscriber_worker, args=(host, port, share, policy, i == 0, there),
+                            daemon=True)
+            p.start()
+            self.conns.append(here)
+            self.procs.append(p)
+
+    def wait_ready(self) -> None:
+        for c in self.conns:
+            if not c.poll(READY_TIMEOUT_S + 5) or c.recv() != "ready":
+                raise RuntimeError("subscribers could not connect or got no frame "
+                                   f"within {READY_TIMEOUT_S:.0f} s: is the daemon serving frames?")
+
+    def measure(self, start_ns: int, end_ns: int) -> tuple[list[dict], list[str]]:
+        for c in self.conns:
+            c.send((start_ns, end_ns))
+        recs, errors = [], []
+        for c in self.conns:
+            if not c.poll((end_ns - time.monotonic_ns()) / 1e9 + 15):
+                errors.append("a subscriber process did not report")
+                continue
+            out = c.recv()
+            recs += out["recorders"]
+            errors += out["errors"]
+        return recs, errors
+
+    def close(self) -> None:
+        for p in self.procs:
+            p.join(5)
+            if p.is_alive():
+                p.terminate()
+
+
+# --- scenario extras (threads in the bench process) ---------------------------------------------
+
+class StalledSubscriber:
+    """Subscribes, takes one frame, then never reads again: its socket buffer fills up."""
+
+    def __init__(self, host: str, port: int):
+        from facemocap.client import Client
+        self.client = Client(host, port)
+        self.frames = self.client.subscribe(policy="latest")
+        next(iter(self.frames))
+
+    def close(self) -> None:
+        self.client.close()
+
+
+class Churn:
+    """One subscriber that joins, reads a few frames and leaves, over and over."""
+
+    def __init__(self, host: str, port: int, frames_per_visit: int = 3):
+        self.host, self.port, self.frames_per_visit = host, port, frames_per_visit
+        self.visits = 0
+        self.errors: list[str] = []
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        from facemocap.client import Client
+        while not self.stop.is_set():
+            try:
+                client = Client(self.host, self.port)
+                try:
+                    for i, _ in enumerate(client.subscribe(policy="latest")):
+                        if i + 1 >= self.frames_per_visit or self.stop.is_set():
+                            break
+                finally:
+                    client.close()
+                self.visits += 1
+            except Exception as e:
+                self.errors.append(f"{type(e).__name__}: {e}")
+                time.sleep(0.1)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+
+
+# --- the daemon -----------------------------------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Daemon:
+    """``facemocap serve`` in its own process (so CPU% and RSS are the daemon's alone)."""
+
+    def __init__(self, source: str, no_pace: bool, extra: list[str]):
+        self.port = free_port()
+        self.log = tempfile.NamedTemporaryFile("w+", prefix="facemocap-bench-", suffix=".log", delete=False)
+        cmd = [sys.executable, "-m", "facemocap", "serve", "--source", source, "--port", str(self.port),
+               *(["--no-pace"] if no_pace else []), *extra]
+        log.info("starting the daemon: %s", " ".join(cmd))
+        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT)
+        self.pid = self.proc.pid
+
+    def check_alive(self) -> None:
+        if self.proc.poll() is not None:
+            self.log.seek(0)
+            tail = self.log.read()[-2000:]
+            raise RuntimeError(f"the daemon exited with code {self.proc.returncode}:\n{tail}")
+
+    def wait_listening(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.check_alive()
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.5).close()
+                return
+            except OSError:
+                time.sleep(0.2)
+        raise RuntimeError(f"the daemon did not listen on port {self.port} within {timeout_s:.0f} s")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()       # SIGTERM: clean shutdown with GOAWAY
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
+        os.unlink(self.log.name)
+
+
+class ProcessMonitor:
+    """CPU% (of one core) over a window and peak RSS of a process, through psutil when installed."""
+
+    def __init__(self, pid: int | None):
+        self.proc = None
+        if pid is not None:
+            try:
+                import psutil
+                self.proc = psutil.Process(pid)
+            except ImportError:
+                log.warning("psutil is not installed: no daemon CPU%% / RSS (pip install 'facemocap[bench]')")
+
+    def cpu_seconds(self) -> float | None:
+        if self.proc is None:
+            return None
+        t = self.proc.cpu_times()
+        return t.user + t.system
+
+    def rss_mb(self) -> float | None:
+        return None if self.proc is None else self.proc.memory_info().rss / 2**20
+
+
+def daemon_info(host: str, port: int) -> dict | None:
+    """The daemon's ``info`` (fps, stage times, drops), or None if it cannot be had."""
+    from facemocap.client import Client
+    try:
+        client = Client(host, port)
+        try:
+            return client.info()
+        finally:
+            client.close()
+    except Exception as e:
+        log.debug("info failed: %s", e)
+        return None
+
+
+def _source_fps(info: dict | None) -> float | None:
+    if not info:
+        return None
+    for keys in (("source", "fps"), ("source_fps",)):
+        v = info
+        for k in keys:
+            v = v.get(k) if isinstance(v, dict) else None
+        if isinstance(v, (int, float)):
+            return float(v)
+    return None
+
+
+# --- one configuration ----------------------------------------------------------------------------
+
+def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOptions,
+                      monitor: ProcessMonitor) -> dict:
+    policy = "queue" if scenario == "queue" else "latest"
+    subs = Subscribers(host, port, n, policy)
+    extra = None
+    try:
+        subs.wait_ready()
+        if scenario == "stalled":
+            extra = StalledSubscriber(host, port)
+        elif scenario == "churn":
+            extra = Churn(host, port)
+        start = time.monotonic_ns() + int(opts.warmup_s * 1e9)
+        end = start + int(opts.duration_s * 1e9)
+        result: dict = {}
+        measuring = threading.Thread(
+            target=lambda: result.update(zip(("recs", "errors"), subs.measure(start, end))))
+        measuring.start()
+        time.sleep(max(0.0, (start - time.monotonic_ns()) / 1e9))
+        cpu0, t0, rss = monitor.cpu_seconds(), time.monotonic(), [monitor.rss_mb()]
+        while time.monotonic_ns() < end:
+            time.sleep(min(0.5, max(0.0, (end - time.monotonic_ns()) / 1e9)))
+            rss.append(monitor.rss_mb())
+        cpu1, t1 = monitor.cpu_seconds(), time.monotonic()
+        measuring.join()
+    finally:
+        if extra is not None:
+            extra.close()
+        subs.close()
+    recs, errors = result.get("recs", []), result.get("errors", [])
+    if extra is not None and isinstance(extra, Churn):
+        errors += extra.errors
+    info = daemon_info(host, port)
+    fps_each = [r["fps"] for r in recs if r["fps"]]
+    stages = recs[0]["stages"] if recs else {}
+    config = {
+        "scenario": scenario, "subscribers": n, "policy": policy,
+        "e2e_ms": summary_ms(merged([r["e2e"] for r in recs])),
+        "transport_ms": summary_ms(merged([r["transport"] for r in recs])),
+        "fps": (sum(fps_each) / len(fps_each)) if fps_each else None,
+        "source_fps": _source_fps(info),
+        "drops": {"total": sum(r["missed"] for r in recs),
+                  "per_subscriber": [r["missed"] for r in recs]},
+        "received": sum(r["received"] for r in recs),
+        "stages_ms": {k: {q: v for q, v in summary_ms(merged([h])).items() if q in ("p50", "p99")}
+                      for k, h in stages.items()},
+        "daemon": {"cpu_percent": None if cpu0 is None else 100.0 * (cpu1 - cpu0) / (t1 - t0),
+                   "rss_mb": None if rss[0] is None else max(rss)},
+        "duration_s": opts.duration_s,
+        "errors": sorted(set(errors)),
+        "histograms": {"e2e_us": merged([r["e2e"] for r in recs]).encode().decode(),
+                       "transport_us": merged([r["transport"] for r in recs]).encode().decode()},
+    }
+    if scenario == "churn" and extra is not None:
+        config["churn_visits"] = extra.visits
+    return config
+
+
+def plan(opts: BenchOptions) -> list[tuple[str, int]]:
+    """(scenario, subscribers) in run order: steady for every N, the others at one N."""
+    out = [("steady", n) for n in opts.subscribers] if "steady" in opts.scenarios else []
+    n = opts.scenario_subscribers
+    if "steady" in opts.scenarios and n not in opts.subscribers and len(opts.scenarios) > 1:
+        out.append(("steady", n))      # the baseline the other scenarios are compared with
+    return out + [(s, n) for s in opts.scenarios if s != "steady"]
+
+
+def add_comparisons(configs: list[dict]) -> None:
+    """Each non-steady scenario's e2e p99 relative to steady at the same N (e.g. the stall's effect)."""
+    steady = {c["subscribers"]: c for c in configs if c["scenario"] == "steady"}
+    for c in configs:
+        base = steady.get(c["subscribers"])
+        if c["scenario"] != "steady" and base and base["e2e_ms"]["p99"] and c["e2e_ms"]["p99"]:
+            c["e2e_p99_vs_steady"] = c["e2e_ms"]["p99"] / base["e2e_ms"]["p99"] - 1.0
+
+
+# --- peers ----------------------------------------------------------------------------------------
+
+def default_peers_python() -> Path:
+    repo = Path(__file__).resolve().parents[1]
+    venv = Path(os.environ.get("FACEMOCAP_PEERS_VENV", repo / ".venv-peers"))
+    return venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
+
+
+def default_peers_video() -> str | None:
+    clip = Path(__file__).resolve().parents[2] / "shared" / "data" / "videos" / "d3.mp4"
+    return str(clip) if clip.is_file() else None
+
+
+def run_peers(video: str, frames: int | None, peers_python: str | None) -> dict:
+    """Our pipeline and each peer on the same clip, one after the other, each pinned to one core."""
+    py_peers = Path(peers_python) if peers_python else default_peers_python()
+    results = {}
+    for name in ["facemocap", *bench_peers.PEERS]:
+        python = sys.executable if name == "facemocap" else str(py_peers)
+        if name != "facemocap" and not Path(python).exists():
+            results[name] = {"available": False, "reason": f"no peers environment at {python} "
+                             "(make bench-peers sets it up)"}
+            continue
+        cmd = [python, bench_peers.__file__, "--pipeline", name, "--video", video,
+               *(["--frames", str(frames)] if frames else [])]
+        log.info("timing %s on %s", name, video)
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+        try:
+            results[name] = json.loads(out.stdout.strip().splitlines()[-1])
+        except (IndexError, json.JSONDecodeError):
+            results[name] = {"available": False, "reason": f"exit {out.returncode}: {out.stderr[-500:]}"}
+    ours = results["facemocap"].get("ms", {}).get("p50")
+    for name, r in results.items():
+        if name != "facemocap" and ours and r.get("available"):
+            r["ratio_vs_facemocap"] = r["ms"]["p50"] / ours   # > 1: facemocap is that many times faster
+    return {"video": video, "size": list(bench_peers.SIZE), "results": results}
+
+
+# --- the report -----------------------------------------------------------------------------------
+
+def machine_description() -> dict:
+    desc = {"platform": platform.platform(), "python": platform.python_version(),
+            "processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count()}
+    try:
+        with open("/proc/cpuinfo") as f:   # Linux only: the model name is worth having when there
+            desc["cpu_model"] = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        import psutil
+        desc["memory_gb"] = round(psutil.virtual_memory().total / 2**30, 1)
+    except ImportError:
+        pass
+    if hasattr(os, "getloadavg"):
+        desc["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    return desc
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def run_bench(opts: BenchOptions) -> dict:
+    require_hdrh()
+    report = {"schema": SCHEMA, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+              "facemocap": __version__, "commit": git_commit(), "machine": machine_description(),
+              "source": opts.source, "paced": not opts.no_pace, "configurations": [], "peers": None}
+    if opts.peers:   # first, while the daemon is not running and competing for the cores
+        video = opts.peers_video or default_peers_video()
+        if video is None:
+            report["peers"] = {"error": "no video given (--peers-video) and no ../shared clip found"}
+        else:
+            report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python)
+    daemon = None
+    try:
+        if opts.connect:
+            host, port = opts.connect
+            pid = opts.daemon_pid
+        else:
+            daemon = Daemon(opts.source, opts.no_pace, opts.serve_args)
+            daemon.wait_listening()
+            host, port, pid = "127.0.0.1", daemon.port, daemon.pid
+        monitor = ProcessMonitor(pid)
+        for scenario, n in plan(opts):
+            log.info("measuring %s with %d subscriber(s) for %.1f s", scenario, n, opts.duration_s)
+            if daemon:
+                daemon.check_alive()
+            report["configurations"].append(run_configuration(host, port, scenario, n, opts, monitor))
+        report["daemon_info"] = daemon_info(host, port)
+    finally:
+        if daemon:
+            daemon.close()
+    add_comparisons(report["configurations"])
+    return report
+
+
+def _f(v, fmt="{:.2f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def format_table(report: dict) -> str:
+    lines = [f"facemocap {report['facemocap']} ({report.get('commit') or '?'}), {report['date']}, "
+             f"source {report['source']}{'' if report['paced'] else ' (not paced)'}, "
+             f"{report['machine'].get('cpu_count')} cores",
+             f"{'scenario':<8} {'subs':>4} {'policy':<6} | {'e2e ms p50':>10} {'p90':>6} {'p99':>6} "
+             f"{'max':>7} | {'transport p50':>13} {'p99':>6} | {'fps':>5} {'src':>5} | {'drops':>6} "
+             f"{'max/sub':>7} | {'cpu%':>5} {'rss MB':>6} | vs steady"]
+    for c in report["configurations"]:
+        e, t, d = c["e2e_ms"], c["transport_ms"], c["drops"]
+        lines.append(
+            f"{c['scenario']:<8} {c['subscribers']:>4} {c['policy']:<6} | {_f(e['p50']):>10} {_f(e['p90']):>6} "
+            f"{_f(e['p99']):>6} {_f(e['max']):>7} | {_f(t['p50'], '{:.3f}'):>13} {_f(t['p99'], '{:.3f}'):>6} | "
+            f"{_f(c['fps'], '{:.1f}'):>5} {_f(c['source_fps'], '{:.1f}'):>5} | {d['total']:>6} "
+            f"{max(d['per_subscriber'], default=0):>7} | {_f(c['daemon']['cpu_percent'], '{:.0f}'):>5} "
+            f"{_f(c['daemon']['rss_mb'], '{:.0f}'):>6} | {_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')}")
+        for err in c.get("errors", []):
+            lines.append(f"    ! {err}")
+    if c := next((c for c in report["configurations"] if c["stages_ms"]), None):
+        lines.append("per-stage ms (p50/p99): " + ", ".join(
+            f"{k} {_f(v['p50'])}/{_f(v['p99'])}" for k, v in c["stages_ms"].items()))
+    peers = report.get("peers")
+    if peers:
+        lines.append("")
+        if "error" in peers:
+            lines.append(f"peers: {peers['error']}")
+        else:
+            lines.append(f"processing only, one core, {peers['video']} letterboxed to "
+                         f"{peers['size'][0]}x{peers['size'][1]}:")
+            for name, r in peers["results"].items():
+                if r.get("available"):
+                    ratio = r.get("ratio_vs_facemocap")
+                    lines.append(f"  {name:<20} p50 {r['ms']['p50']:7.2f} ms  p99 {r['ms']['p99']:7.2f} ms  "
+                                 f"face {r['face_frames']}/{r['frames']}  ({r['version']}, {r['pinned']})"
+                                 + (f"  facemocap is {ratio:.1f}x faster" if ratio else ""))
+                else:
+                    lines.append(f"  {name:<20} not measured: {r['reason']}")
+    return "\n".join(lines)
+
+
+# --- CLI ------------------------------------------------------------------------------------------
+
+def _int_list(s: str) -> list[int]:
+    try:
+        out = [int(x) for x in s.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {s!r}")
+    if not out or min(out) < 1:
+        raise argparse.ArgumentTypeError("subscriber counts must be ≥ 1")
+    return out
+
+
+def _scenario_list(s: str) -> list[str]:
+    out = [x.strip() for x in s.split(",") if x.strip()]
+    bad = [x for x in out if x not in SCENARIOS]
+    if bad or not out:
+        raise argparse.ArgumentTypeError(f"unknown scenario(s) {bad}; choose from {', '.join(SCENARIOS)}")
+    return out
+
+
+def _host_port(s: str) -> tuple[str, int]:
+    host, _, port = s.rpartition(":")
+    if not host or not port.isdigit():
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {s!r}")
+    return host, int(port)
+
+
+def options_from_args(a: argparse.Namespace) -> BenchOptions:
+    return BenchOptions(source=a.source, no_pace=a.no_pace, subscribers=a.subscribers, scenarios=a.scenarios,
+                        scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
+                        warmup_s=a.warmup, connect=a.connect, daemon_pid=a.daemon_pid,
+                        serve_args=a.serve_arg, peers=a.peers, peers_video=a.peers_video,
+                        peers_frames=a.peers_frames, peers_python=a.peers_python)
+
+
+def _cmd_bench(a: argparse.Namespace) -> int:
+    try:
+        report = run_bench(options_from_args(a))
+    except RuntimeError as e:
+        print(f"facemocap bench: {e}", file=sys.stderr)
+        return 1
+    print(format_table(report))
+    if a.json:
+        Path(a.json).write_text(json.dumps(report, indent=1))
+        print(f"wrote {a.json}")
+    return 0
 
 
 def register(sub) -> None:
-    pass
+    p = sub.add_parser("bench", help="latency benchmark: daemon + N subscribers (+ peers side by side)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--source", default="synthetic", help="daemon source (default: synthetic)")
+    p.add_argument("--no-pace", action="store_true", help="video source as fast as possible")
+    p.add_argument("--subscribers", type=_int_list, default=[1, 16, 64], help="e.g. 1,16,64,128")
+    p.add_argument("--scenarios", type=_scenario_list, default=list(SCENARIOS),
+                   help=f"comma-separated from {','.join(SCENARIOS)} (default: all)")
+    p.add_argument("--scenario-subscribers", type=int, default=16, metavar="N",
+                   help="subscribers in the stalled/churn/queue scenarios (default 16)")
+    p.add_argument("--duration", type=float, default=5.0, help="seconds measured per configuration")
+    p.add_argument("--warmup", type=float, default=1.0, help="seconds discarded before each measurement")
+    p.add_argument("--connect", type=_host_port, metavar="HOST:PORT", help="bench a running daemon")
+    p.add_argument("--daemon-pid", type=int, help="with --connect: its pid, for CPU%% and RSS")
+    p.add_argument("--serve-arg", action="append", default=[], metavar="ARG",
+                   help="extra argument for 'facemocap serve' (repeatable)")
+    p.add_argument("--peers", action="store_true",
+                   help="also time our pipeline and the peers (dlib seed, MediaPipe face mesh) on a clip")
+    p.add_argument("--peers-video", help="clip for --peers (default: ../shared/data/videos/d3.mp4)")
+    p.add_argument("--peers-frames", type=int, help="at most this many frames of the clip")
+    p.add_argument("--peers-python", help="python of the peers' venv (default: .venv-peers)")
+    p.add_argument("--json", metavar="FILE", help="write every figure and the machine's description")
+    p.set_defaults(func=_cmd_bench)
