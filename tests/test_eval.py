@@ -1,0 +1,90 @@
+"""The landmark scorer (NME, failure rate, AUC, regions, not-found faces, plot) on known answers."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from facemocap.cli import main
+from facemocap.tools.evaluate import NOT_FOUND_NME, REGIONS, auc, plot_ced, read_set, score
+
+
+def face(rng: np.random.Generator) -> np.ndarray:
+    pts = rng.uniform(100, 200, (68, 2))
+    pts[36] = (120.0, 150.0)
+    pts[45] = (180.0, 150.0)   # outer-eye-corner distance 60 px
+    return pts
+
+
+def test_perfect_prediction_scores_zero():
+    rng = np.random.default_rng(0)
+    gts = [face(rng) for _ in range(5)]
+    s = score([g.copy() for g in gts], gts)
+    assert s.nme_mean == 0 and s.nme_median == 0 and s.failure_rate == 0
+    assert s.auc == pytest.approx(1.0, abs=1e-3)
+    assert all(v == 0 for v in s.regions.values())
+
+
+def test_shift_gives_error_over_eye_corner_distance():
+    rng = np.random.default_rng(1)
+    gt = face(rng)
+    s = score([gt + [3.0, 4.0]], [gt])          # 5 px off everywhere, eye corners 60 px apart
+    assert s.nme_mean == pytest.approx(5 / 60)
+    assert s.failure_rate == 1.0                # 8.3% > 8%
+
+
+def test_not_found_faces_count_as_half():
+    rng = np.random.default_rng(2)
+    gts = [face(rng) for _ in range(4)]
+    s = score([gts[0], None, gts[2], None], gts)
+    assert s.not_found == 2
+    assert s.nme_mean == pytest.approx(2 * NOT_FOUND_NME / 4)
+    assert s.failure_rate == 0.5
+    assert s.regions["jaw"] == 0                # regions average only the faces found
+
+
+def test_regions_separate_errors():
+    rng = np.random.default_rng(3)
+    gt = face(rng)
+    pred = gt.copy()
+    pred[list(REGIONS["mouth"])] += [6.0, 0.0]
+    s = score([pred], [gt])
+    assert s.regions["mouth"] == pytest.approx(0.1)
+    assert s.regions["jaw"] == s.regions["eyes"] == s.regions["brows"] == s.regions["nose"] == 0
+    assert s.nme_mean == pytest.approx(0.1 * 20 / 68)
+
+
+def test_auc_is_share_of_the_curve_under_the_limit():
+    assert auc(np.full(10, 0.04)) == pytest.approx(0.5, abs=2e-3)
+    assert auc(np.array([0.0, 0.5])) == pytest.approx(0.5, abs=2e-3)
+    assert auc(np.full(3, 0.2)) == 0.0
+
+
+def test_score_rejects_mismatched_inputs():
+    with pytest.raises(ValueError):
+        score([None], [])
+    gt = np.zeros((68, 2))
+    with pytest.raises(ValueError, match="eye corners"):
+        score([gt], [gt])
+
+
+def test_plot_writes_a_png(tmp_path):
+    out = tmp_path / "ced.png"
+    plot_ced({"a": [0.01, 0.03, 0.05], "b": [0.1, 0.2]}, out, size=(320, 240))
+    img = cv2.imread(str(out))
+    assert img.shape == (240, 320, 3)
+    assert (img != 255).any()
+
+
+def test_read_set_checks_shapes(tmp_path):
+    (tmp_path / "annotations.jsonl").write_text(json.dumps({"id": "x", "image": "x.jpg", "points": [[0, 0]] * 5}) + "\n")
+    with pytest.raises(ValueError, match="68"):
+        read_set(tmp_path)
+
+
+def test_eval_command_reports_a_missing_set(tmp_path, capsys):
+    assert main(["eval", str(tmp_path / "nope")]) == 2
+    assert "annotations.jsonl" in capsys.readouterr().err

@@ -1,0 +1,170 @@
+"""Score 68-point landmarks against human labels: the numbers the model card reports.
+
+NME is the 300-W definition: mean point-to-point error over the 68 points divided by the distance
+between the outer eye corners (points 36 and 45). A face the product does not find scores
+``NOT_FOUND_NME`` (0.5), as in the reference figures. The image -> landmarks step is the product's own
+(``facemocap.server.pipeline.landmarks_for_image``), so this measures what users get.
+
+    facemocap eval ../shared/data/faces-afw --box-mode detect --plot docs/ced-afw.png
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+FAILURE_NME = 0.08
+AUC_LIMIT = 0.08
+NOT_FOUND_NME = 0.5
+REGIONS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
+           "eyes": range(36, 48), "mouth": range(48, 68)}
+
+
+@dataclass
+class Score:
+    """Summary of one evaluation (NME values are fractions: 0.05 = 5%)."""
+
+    faces: int
+    not_found: int
+    nme_mean: float
+    nme_median: float
+    failure_rate: float            # share of faces with NME > FAILURE_NME (not-found faces included)
+    auc: float                     # area under the cumulative error curve up to AUC_LIMIT, 0..1
+    regions: dict[str, float]      # mean region NME over the faces found
+    per_face: list[float] = field(repr=False, default_factory=list)
+
+    def as_dict(self, per_face: bool = False) -> dict:
+        d = asdict(self)
+        if not per_face:
+            d.pop("per_face")
+        return d
+
+
+def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(68,) point errors over the outer-eye-corner distance."""
+    iod = float(np.linalg.norm(gt[45] - gt[36]))
+    if iod <= 0:
+        raise ValueError("ground truth has coincident outer eye corners (36, 45)")
+    return np.linalg.norm(np.asarray(pred, np.float64) - gt, axis=1) / iod
+
+
+def auc(nmes: np.ndarray, limit: float = AUC_LIMIT) -> float:
+    """Area under the cumulative error distribution on [0, limit], normalised to 0..1."""
+    x = np.linspace(0.0, limit, 801)
+    y = (np.asarray(nmes)[:, None] <= x[None, :]).mean(axis=0)
+    return float(np.sum((y[1:] + y[:-1]) * 0.5 * np.diff(x)) / limit)
+
+
+def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
+    """Score predictions (None = face not found) against ground-truth (68, 2) point sets."""
+    if len(preds) != len(gts) or not gts:
+        raise ValueError(f"need equally many predictions and labels, got {len(preds)} and {len(gts)}")
+    nmes, regions = [], {k: [] for k in REGIONS}
+    for pred, gt in zip(preds, gts):
+        gt = np.asarray(gt, np.float64)
+        if pred is None:
+            nmes.append(NOT_FOUND_NME)
+            continue
+        e = point_errors(np.asarray(pred).reshape(68, 2), gt)
+        nmes.append(float(e.mean()))
+        for name, idx in REGIONS.items():
+            regions[name].append(float(e[list(idx)].mean()))
+    arr = np.array(nmes)
+    return Score(faces=len(arr), not_found=sum(p is None for p in preds), nme_mean=float(arr.mean()),
+                 nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
+                 auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
+                 per_face=[float(v) for v in arr])
+
+
+def plot_ced(curves: dict[str, list[float]], path: Path, limit: float = 0.15, size=(640, 440)) -> None:
+    """Cumulative error distribution (share of faces with NME <= x) of each named curve, as a PNG."""
+    w, h = size
+    left, right, top, bottom = 60, 20, 20, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    pw, ph = w - left - right, h - top - bottom
+
+    def xy(x: float, y: float) -> tuple[int, int]:
+        return int(left + pw * min(x, limit) / limit), int(top + ph * (1 - y))
+
+    for i in range(6):   # grid and axis labels
+        gx = limit * i / 5
+        cv2.line(img, xy(gx, 0), xy(gx, 1), (225, 225, 225), 1)
+        cv2.putText(img, f"{gx * 100:.0f}%", (xy(gx, 0)[0] - 12, h - bottom + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        gy = i / 5
+        cv2.line(img, xy(0, gy), xy(limit, gy), (225, 225, 225), 1)
+        cv2.putText(img, f"{gy:.1f}", (left - 32, xy(0, gy)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    cv2.line(img, xy(FAILURE_NME, 0), xy(FAILURE_NME, 1), (160, 160, 160), 1, cv2.LINE_AA)
+    cv2.rectangle(img, xy(0, 0), xy(limit, 1), (0, 0, 0), 1)
+    cv2.putText(img, "NME (outer-eye-corner distance)", (left + pw // 2 - 120, h - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1)
+    colours = [(200, 80, 0), (0, 120, 230), (40, 160, 40), (60, 60, 200), (120, 0, 160)]
+    xs = np.linspace(0, limit, 301)
+    for k, (label, nmes) in enumerate(curves.items()):
+        v = np.asarray(nmes)
+        ys = (v[:, None] <= xs[None, :]).mean(axis=0)
+        pts = np.array([xy(x, y) for x, y in zip(xs, ys)], np.int32)
+        colour = colours[k % len(colours)]
+        cv2.polylines(img, [pts], False, colour, 2, cv2.LINE_AA)
+        cv2.putText(img, label, (left + 10, top + 20 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), img):
+        raise OSError(f"cannot write {path}")
+
+
+def read_set(set_dir: Path) -> list[dict]:
+    """Rows of SET_DIR/annotations.jsonl (id, image, points, box), with checks."""
+    ann = set_dir / "annotations.jsonl"
+    if not ann.is_file():
+        raise FileNotFoundError(f"{ann} not found (a set is a folder with annotations.jsonl and its images)")
+    rows = []
+    for n, line in enumerate(ann.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        row = json.loads(line)
+        pts = np.asarray(row.get("points"), np.float64)
+        if pts.shape != (68, 2):
+            raise ValueError(f"{ann}:{n}: points must be 68 x [x, y], got shape {pts.shape}")
+        row["points"] = pts
+        rows.append(row)
+    return rows
+
+
+def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None) -> tuple[Score, list[dict]]:
+    """Run the product's image -> landmarks path over a labelled set and score it.
+
+    box_mode "detect": the product finds the face itself (cascade -> crop -> model).
+    box_mode "gt": the crop comes from the annotated face box (isolates the landmark model).
+    """
+    if box_mode not in ("detect", "gt"):
+        raise ValueError(f"box_mode must be 'detect' or 'gt', not {box_mode!r}")
+    rows = read_set(set_dir)
+    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.server.pipeline import landmarks_for_image
+
+    model = LandmarkModel.load(model_path)
+    preds, details = [], []
+    for row in rows:
+        image = cv2.imread(str(set_dir / row["image"]), cv2.IMREAD_COLOR)
+        if image is None:
+            raise FileNotFoundError(f"cannot read image {set_dir / row['image']}")
+        box = tuple(row["box"]) if box_mode == "gt" else None
+        result = landmarks_for_image(image, box=box, model=model)
+        pts = None if result is None else np.asarray(getattr(result, "points", result), np.float64).reshape(68, 2)
+        preds.append(pts)
+        details.append({"id": row.get("id"), "found": pts is not None})
+    s = score(preds, [r["points"] for r in rows])
+    for d, v in zip(details, s.per_face):
+        d["nme"] = v
+    return s, details
+
+
+def format_score(s: Score, title: str) -> str:
+    lines = [title,
+             f"  faces {s.faces}, not found {s.not_found} (scored {NOT_FOUND_NME})",
+             f"  NME mean {s.nme_mean * 100:.2f}%  median {s.nme_median * 100:.2f}%  "
+             f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
+             "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
+    return "\n".join(lines)

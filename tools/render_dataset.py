@@ -1,0 +1,218 @@
+"""Render the synthetic training set: model-ready crops of rendered faces, with labels.
+
+Each sample is one face from ``facemocap.synth`` cut out with the shared crop transform
+(``facemocap.server.crop``), jittered the way the runtime's crops are off, converted to gray and
+resampled to the model's input size. Stored per sample:
+
+- ``images``  (N, S, S) uint8 gray crops
+- ``points``  (N, 68, 2) float32 landmarks in crop-normalised coordinates (0..1 across the crop)
+- ``conf``    (N,) float32 confidence target: 1 = face well inside the crop, 0 = negative
+- ``info``    (N, len(INFO_KEYS)) float32 pose/expression/crop facts for analysis and balancing
+
+Negatives (``conf`` 0) are crops the tracker must reject: far-off crops, half faces, background
+only, and crops at the wrong scale. Everything is deterministic per (seed, split, index), so a
+shard can be re-rendered alone, and finished shards are skipped: the job resumes where it died.
+
+    python -m facemocap.tools.render_dataset --out data/synth-v1 --count 120000 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from multiprocessing import Pool
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+# ----------------------------------------------------------------------------- config
+INPUT_SIZE = 80          # S: model input side in pixels
+CROP_SCALE = 1.5         # crop side = CROP_SCALE x max(w, h) of the tight 68-point box
+SHARD = 1000             # samples per shard file
+NEGATIVE_FRACTION = 0.15 # share of samples that are negatives
+DETECT_FRACTION = 0.5    # positives cropped like a detector re-acquire (vs. tracker from last frame)
+CANVAS = 160             # render size for positives (face_px below keeps the crop mostly inside)
+FACE_PX = (48, 96)       # rendered face size range, pixels (the crop then rescales it to S)
+NEG_CANVAS = 256         # negatives need room around the face for far-off / background crops
+NEG_FACE_PX = (40, 80)
+SPLITS = {"train": 0, "val": 1}
+INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open",
+             "kind", "shift", "scale", "angle_err")
+KIND_TRACK, KIND_DETECT, KIND_NEGATIVE = 0, 1, 2
+# -----------------------------------------------------------------------------
+
+
+def crop_sample(img: np.ndarray, pts: np.ndarray, center, side: float, angle: float, size: int):
+    """Gray crop and crop-normalised points for one crop placement."""
+    from facemocap.server.crop import crop, crop_matrix, to_crop
+
+    m = crop_matrix(center, side, angle, size)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+    return crop(gray, m, size), (to_crop(pts, m) / size).astype(np.float32)
+
+
+def make_sample(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE):
+    """One training sample, fully determined by (seed, split, index)."""
+    from facemocap.server.crop import box_of, eye_line_angle
+    from facemocap.synth import render, sample_face
+
+    rng = np.random.default_rng([seed, SPLITS[split], index])
+    negative = rng.random() < NEGATIVE_FRACTION
+    params = sample_face(rng)
+    if negative:
+        canvas, face_px = NEG_CANVAS, int(rng.integers(*NEG_FACE_PX))
+        center = (canvas / 2 + rng.uniform(-0.3, 0.3) * canvas, canvas / 2 + rng.uniform(-0.3, 0.3) * canvas)
+    else:
+        canvas, face_px = CANVAS, int(rng.integers(*FACE_PX))
+        center = (canvas / 2 + rng.normal(0, 4), canvas / 2 + rng.normal(0, 4))
+    img, pts, info = render(params, width=canvas, height=canvas, face_px=face_px, center=center, rng=rng)
+    pts = np.asarray(pts, np.float32)
+
+    x0, y0, x1, y1 = box_of(pts)
+    box_c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    box_side = max(x1 - x0, y1 - y0)
+    nominal = crop_scale * box_side
+    if negative:
+        kind, conf = KIND_NEGATIVE, 0.0
+        what = rng.integers(3)
+        if what == 0:    # far off: half a face at the crop edge, or none (background only)
+            shift, scale = rng.uniform(0.55, 1.6), np.exp(rng.uniform(-0.3, 0.3))
+        elif what == 1:  # far too large a crop: a small face among background
+            shift, scale = rng.uniform(0.0, 0.4), rng.uniform(2.6, 4.0)
+        else:            # far too small a crop: a close-up of part of the face
+            shift, scale = rng.uniform(0.1, 0.5), rng.uniform(0.3, 0.45)
+        angle_err = rng.normal(0, 20)
+        angle = angle_err
+    elif rng.random() < DETECT_FRACTION:
+        # Re-acquire: the detector's box gives centre and size roughly, and no roll.
+        kind, conf = KIND_DETECT, 1.0
+        shift, scale = abs(rng.normal(0, 0.07)), np.exp(rng.uniform(-0.22, 0.22))
+        angle_err = rng.normal(0, 12)
+        angle = angle_err
+    else:
+        # Tracking: crop from the previous frame's landmarks, off by the face's motion since then.
+        kind, conf = KIND_TRACK, 1.0
+        shift, scale = abs(rng.normal(0, 0.04)), np.exp(rng.normal(0, 0.06))
+        angle_err = rng.normal(0, 6)
+        angle = eye_line_angle(pts) + angle_err
+    direction = rng.uniform(0, 2 * np.pi)
+    center = box_c + shift * box_side * np.array([np.cos(direction), np.sin(direction)])
+    image, points = crop_sample(img, pts, center, nominal * scale, angle, size)
+
+    values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
+    row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
+    return image, points, np.float32(conf), row
+
+
+def shard_path(out: Path, split: str, shard: int) -> Path:
+    return out / split / f"shard_{shard:05d}.npz"
+
+
+def render_shard(job: tuple) -> tuple[str, int, float]:
+    """Render one shard to disk (atomically, so a killed job leaves no half file)."""
+    out, split, shard, seed, size, crop_scale, count = job
+    cv2.setNumThreads(1)
+    t0 = time.perf_counter()
+    start = shard * SHARD
+    n = min(SHARD, count - start)
+    images = np.empty((n, size, size), np.uint8)
+    points = np.empty((n, 68, 2), np.float32)
+    conf = np.empty((n,), np.float32)
+    info = np.empty((n, len(INFO_KEYS)), np.float32)
+    for j in range(n):
+        images[j], points[j], conf[j], info[j] = make_sample(seed, split, start + j, size, crop_scale)
+    path = shard_path(Path(out), split, shard)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, images=images, points=points, conf=conf, info=info)
+    os.replace(tmp, path)
+    return str(path), n, time.perf_counter() - t0
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def manifest_digest(shards: list[Path]) -> str:
+    """Provenance of a training set: sha256 over its shards' names and contents."""
+    h = hashlib.sha256()
+    for p in sorted(shards):
+        h.update(f"{p.parent.name}/{p.name}:{file_sha256(p)}\n".encode())
+    return h.hexdigest()
+
+
+def renderer_version() -> str:
+    try:
+        import subprocess
+        repo = Path(__file__).resolve().parents[1]
+        out = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%h", "--", "synth"],
+                             capture_output=True, text=True, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except Exception:  # git missing: provenance is best effort
+        return "unknown"
+
+
+def progress(done: int, total: int, t0: float, rendered: int) -> None:
+    rate = rendered / max(time.perf_counter() - t0, 1e-9)
+    left = (total - done) / max(rate, 1e-9)
+    bar = "#" * int(30 * done / max(total, 1))
+    sys.stderr.write(f"\r[{bar:<30}] {done}/{total} samples  {rate:6.0f}/s  eta {left / 60:5.1f} min")
+    sys.stderr.flush()
+
+
+def render_split(out: Path, split: str, count: int, seed: int, workers: int, size: int, crop_scale: float) -> None:
+    (out / split).mkdir(parents=True, exist_ok=True)
+    shards = range((count + SHARD - 1) // SHARD)
+    todo = [s for s in shards if not shard_path(out, split, s).exists()]
+    done = count - sum(min(SHARD, count - s * SHARD) for s in todo)
+    print(f"{split}: {count} samples in {len(shards)} shards, {len(todo)} to render", file=sys.stderr)
+    t0, rendered = time.perf_counter(), 0
+    jobs = [(str(out), split, s, seed, size, crop_scale, count) for s in todo]
+    with Pool(workers) as pool:
+        for _path, n, _secs in pool.imap_unordered(render_shard, jobs):
+            done += n
+            rendered += n
+            progress(done, count, t0, rendered)
+    sys.stderr.write("\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("data/synth-v1"))
+    ap.add_argument("--count", type=int, default=120_000, help="training samples")
+    ap.add_argument("--val-count", type=int, default=2_000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
+    ap.add_argument("--size", type=int, default=INPUT_SIZE)
+    ap.add_argument("--crop-scale", type=float, default=CROP_SCALE)
+    args = ap.parse_args(argv)
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    meta = {"input_size": args.size, "crop_scale": args.crop_scale, "seed": args.seed, "shard": SHARD,
+            "count": args.count, "val_count": args.val_count, "info_keys": list(INFO_KEYS),
+            "negative_fraction": NEGATIVE_FRACTION, "detect_fraction": DETECT_FRACTION,
+            "renderer": renderer_version(), "channels": "gray"}
+    meta_path = args.out / "dataset.json"
+    if meta_path.exists():
+        old = json.loads(meta_path.read_text())
+        for key in ("input_size", "crop_scale", "seed", "shard"):
+            if old.get(key) != meta[key]:
+                raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
+    meta_path.write_text(json.dumps(meta, indent=1))
+    t0 = time.perf_counter()
+    render_split(args.out, "val", args.val_count, args.seed, args.workers, args.size, args.crop_scale)
+    render_split(args.out, "train", args.count, args.seed, args.workers, args.size, args.crop_scale)
+    print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

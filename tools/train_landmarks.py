@@ -1,0 +1,358 @@
+"""Train the 68-point landmark regressor on rendered crops (PyTorch, CPU, one readable script).
+
+The config is the block of module-level names below; override any of them on the command line as
+``--name=value`` (nanoGPT style). The run checkpoints to ``OUT/ckpt.pt`` every few minutes and
+resumes from it, and it re-scans the dataset folder while it trains, so it can start while
+``render_dataset.py`` is still writing shards.
+
+    python -m facemocap.tools.train_landmarks --data=data/synth-v1 --out=runs/lm-v1 --budget_minutes=45
+    python -m facemocap.tools.export_onnx runs/lm-v1/ckpt.pt
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+# ----------------------------------------------------------------------------- config
+data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
+out = "runs/lm-v1"           # checkpoint folder
+budget_minutes = 45.0        # the learning-rate schedule spans this much training time
+max_steps = 0                # stop after this many steps (0 = run until the budget is spent)
+batch_size = 64
+lr = 3e-3
+min_lr_frac = 0.02
+warmup_steps = 300
+weight_decay = 1e-4
+wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
+conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
+width = 1.0                   # channel multiplier of the network
+threads = 2                   # torch threads (the machine has 2 cores)
+eval_every_s = 150.0
+ckpt_every_s = 180.0
+reload_every_s = 120.0        # look for new shards this often
+log_every = 50
+seed = 0
+# -----------------------------------------------------------------------------
+
+# iBUG 68 left/right mirror table: FLIP_68[i] is the point that i becomes in the mirrored face.
+FLIP_68 = np.array(
+    list(range(16, -1, -1))                      # jaw 0..16
+    + list(range(26, 16, -1))                    # brows 17..26
+    + [27, 28, 29, 30] + [35, 34, 33, 32, 31]    # nose bridge, nostrils
+    + [45, 44, 43, 42, 47, 46]                   # eye 36..41 <-> 42..47
+    + [39, 38, 37, 36, 41, 40]
+    + [54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55]  # outer lip 48..59
+    + [64, 63, 62, 61, 60, 67, 66, 65])          # inner lip 60..67
+assert sorted(FLIP_68) == list(range(68)) and all(FLIP_68[FLIP_68] == np.arange(68))
+
+MEAN, STD = 0.5, 0.25  # input = (pixel / 255 - MEAN) / STD
+
+
+# ----------------------------------------------------------------------------- model
+def conv_bn(cin: int, cout: int, k: int = 3, stride: int = 1, groups: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, k // 2, groups=groups, bias=False),
+                         nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+def separable(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
+    """Depthwise 3x3 then pointwise 1x1 (MobileNet v1 block)."""
+    return nn.Sequential(conv_bn(cin, cin, 3, stride, cin), conv_bn(cin, cout, 1))
+
+
+class LandmarkNet(nn.Module):
+    """Gray crop -> 68 points (crop-normalised, 0..1) and a face-in-crop confidence logit.
+
+    Five stride-2 stages bring S to S/16; the points come from a fully connected layer over the
+    whole final feature map (keeps where things are, unlike global pooling), as an offset from the
+    mean training shape. The confidence comes from pooled features.
+    """
+
+    def __init__(self, input_size: int = 80, width: float = 1.0, mean_shape: np.ndarray | None = None):
+        super().__init__()
+        c = [max(8, int(round(x * width))) for x in (16, 32, 64, 128, 256)]
+        self.features = nn.Sequential(
+            conv_bn(1, c[0], 3, 2),
+            separable(c[0], c[1], 2), separable(c[1], c[1]),
+            separable(c[1], c[2], 2), separable(c[2], c[2]),
+            separable(c[2], c[3], 2), separable(c[3], c[3]), separable(c[3], c[3]),
+            separable(c[3], c[4]),
+        )
+        n = input_size // 16
+        self.squeeze = conv_bn(c[4], 48, 1)
+        self.points = nn.Linear(48 * n * n, 136)
+        self.conf = nn.Sequential(nn.Linear(c[4], 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
+        shape = np.full((68, 2), 0.5, np.float32) if mean_shape is None else mean_shape
+        self.register_buffer("mean_shape", torch.as_tensor(shape, dtype=torch.float32).reshape(136))
+        nn.init.normal_(self.points.weight, std=1e-3)
+        nn.init.zeros_(self.points.bias)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        f = self.features(x)
+        pts = self.mean_shape + self.points(self.squeeze(f).flatten(1))
+        return pts.view(-1, 68, 2), self.conf(f.mean((2, 3)))
+
+
+class Exported(nn.Module):
+    """What ships: confidence as a probability (the runtime contract), not a logit."""
+
+    def __init__(self, net: LandmarkNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor):
+        pts, logit = self.net(image)
+        return pts, torch.sigmoid(logit)
+
+
+def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float) -> torch.Tensor:
+    """Wing loss (Feng et al. 2018) per sample: log-like for small errors, L1 for large ones."""
+    d = (pred - target).abs()
+    c = w - w * math.log(1 + w / eps)
+    loss = torch.where(d < w, w * torch.log1p(d / eps), d - c)
+    return loss.mean(dim=(1, 2))
+
+
+def nme(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Per-face mean point error over the outer-eye-corner distance (300-W definition)."""
+    iod = np.linalg.norm(target[:, 45] - target[:, 36], axis=1)
+    return np.linalg.norm(pred - target, axis=2).mean(axis=1) / np.maximum(iod, 1e-6)
+
+
+# ----------------------------------------------------------------------------- data
+def load_split(folder: Path, known: dict[str, dict]) -> dict[str, dict]:
+    """Load every finished shard in `folder` not already in `known` (dict name -> arrays)."""
+    for path in sorted(folder.glob("shard_*.npz")):
+        if path.name.endswith(".tmp.npz") or str(path) in known:
+            continue
+        with np.load(path) as z:
+            known[str(path)] = {k: z[k] for k in ("images", "points", "conf", "info")}
+    return known
+
+
+def stack(shards: dict[str, dict]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([s[k] for s in shards.values()]) for k in ("images", "points", "conf", "info")}
+
+
+def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator):
+    """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
+
+    Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
+    and sensor: brightness, contrast, gamma, blur, motion blur, noise, JPEG, low resolution, black
+    borders, and an occluding patch cut from another crop of the batch.
+    """
+    n, s = images.shape[:2]
+    images = images.copy()
+    points = points.copy()
+    for i in range(n):
+        img, pts = images[i], points[i]
+        if rng.random() < 0.5:
+            img = img[:, ::-1]
+            pts = pts[FLIP_68] * [-1, 1] + [1, 0]
+        if conf[i] > 0.5 and rng.random() < 0.5:
+            angle, scale = rng.normal(0, 6), math.exp(rng.normal(0, 0.05))
+            m = cv2.getRotationMatrix2D((s / 2, s / 2), angle, scale)
+            m[:, 2] += rng.normal(0, 0.02 * s, 2)
+            img = cv2.warpAffine(np.ascontiguousarray(img), m, (s, s), borderMode=cv2.BORDER_REPLICATE)
+            pts = ((pts * s) @ m[:, :2].T + m[:, 2]) / s
+        x = img.astype(np.float32)
+        if rng.random() < 0.1:
+            k = int(rng.choice([3, 5, 7]))
+            x = cv2.GaussianBlur(x, (k, k), 0) if rng.random() < 0.5 else cv2.medianBlur(x, 3 if k > 3 else k)
+        if rng.random() < 0.1:
+            k = int(rng.integers(3, 8))
+            kern = np.zeros((k, k), np.float32)
+            kern[k // 2, :] = 1.0 / k
+            kern = cv2.warpAffine(kern, cv2.getRotationMatrix2D(((k - 1) / 2, (k - 1) / 2), rng.uniform(0, 180), 1), (k, k))
+            x = cv2.filter2D(x, -1, kern / max(kern.sum(), 1e-6))
+        if rng.random() < 0.15:
+            f = rng.uniform(0.3, 0.7)
+            small = cv2.resize(x, (max(8, int(s * f)),) * 2, interpolation=cv2.INTER_AREA)
+            x = cv2.resize(small, (s, s), interpolation=cv2.INTER_LINEAR)
+        # brightness, contrast around the mean, gamma
+        mu = x.mean()
+        x = (x - mu) * rng.uniform(0.5, 1.5) + mu * rng.uniform(0.5, 1.5)
+        x = 255.0 * (np.clip(x, 0, 255) / 255.0) ** rng.uniform(0.6, 1.6)
+        if rng.random() < 0.25:
+            x = x + rng.normal(0, rng.uniform(2, 12), x.shape)
+        if rng.random() < 0.25:
+            ok, buf = cv2.imencode(".jpg", np.clip(x, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(40, 91))])
+            x = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE).astype(np.float32)
+        if rng.random() < 0.15:   # an occluder: a patch of another crop (hands, hair, objects)
+            j = int(rng.integers(n))
+            h, w = (int(rng.uniform(0.15, 0.45) * s) for _ in range(2))
+            y0, x0 = (int(rng.integers(0, s - v)) for v in (h, w))
+            sy, sx = (int(rng.integers(0, s - v)) for v in (h, w))
+            x[y0:y0 + h, x0:x0 + w] = images[j, sy:sy + h, sx:sx + w]
+        if rng.random() < 0.08:   # black borders, up to a quarter of a side
+            side, b = int(rng.integers(4)), int(rng.uniform(0.05, 0.25) * s)
+            if side == 0: x[:b] = 0
+            elif side == 1: x[-b:] = 0
+            elif side == 2: x[:, :b] = 0
+            else: x[:, -b:] = 0
+        images[i] = np.clip(x, 0, 255).astype(np.uint8)
+        points[i] = pts
+    return images, points
+
+
+def to_tensor(images: np.ndarray) -> torch.Tensor:
+    x = torch.from_numpy(np.ascontiguousarray(images)).float().unsqueeze(1)
+    return (x / 255.0 - MEAN) / STD
+
+
+@torch.no_grad()
+def evaluate(net: LandmarkNet, val: dict[str, np.ndarray]) -> dict[str, float]:
+    net.eval()
+    preds, confs = [], []
+    for i in range(0, len(val["images"]), 256):
+        p, c = net(to_tensor(val["images"][i:i + 256]))
+        preds.append(p.numpy())
+        confs.append(torch.sigmoid(c).numpy()[:, 0])
+    net.train()
+    pred, conf = np.concatenate(preds), np.concatenate(confs)
+    pos = val["conf"] > 0.5
+    errors = nme(pred[pos], val["points"][pos])
+    kind = val["info"][pos, 6]
+    return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
+            "nme_track": float(errors[kind == 0].mean()) if (kind == 0).any() else float("nan"),
+            "nme_detect": float(errors[kind == 1].mean()) if (kind == 1).any() else float("nan"),
+            "conf_pos": float(conf[pos].mean()), "conf_neg": float(conf[~pos].mean()) if (~pos).any() else float("nan"),
+            "conf_acc": float(((conf > 0.5) == pos).mean())}
+
+
+# ----------------------------------------------------------------------------- main
+def configure(argv: list[str]) -> dict:
+    """Apply --name=value overrides to the config block above."""
+    cfg = {k: v for k, v in globals().items()
+           if not k.startswith("_") and isinstance(v, (int, float, str)) and k not in ("MEAN", "STD")}
+    for arg in argv:
+        if not arg.startswith("--") or "=" not in arg:
+            raise SystemExit(f"expected --name=value, got {arg!r}")
+        key, value = arg[2:].split("=", 1)
+        if key not in cfg:
+            raise SystemExit(f"unknown config key {key!r}; keys: {', '.join(sorted(cfg))}")
+        cfg[key] = type(cfg[key])(value)
+    return cfg
+
+
+def save(path: Path, state: dict) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = configure(sys.argv[1:] if argv is None else argv)
+    torch.manual_seed(cfg["seed"])
+    torch.set_num_threads(cfg["threads"])
+    cv2.setNumThreads(1)
+    data_dir, out_dir = Path(cfg["data"]), Path(cfg["out"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = json.loads((data_dir / "dataset.json").read_text())
+    size = int(meta["input_size"])
+
+    train_shards = load_split(data_dir / "train", {})
+    val = stack(load_split(data_dir / "val", {}))
+    if not train_shards:
+        raise SystemExit(f"no training shards in {data_dir / 'train'}")
+    train = stack(train_shards)
+    ckpt_path = out_dir / "ckpt.pt"
+    if ckpt_path.exists():
+        state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        net = LandmarkNet(size, state["config"]["width"])
+        net.load_state_dict(state["model"])
+        step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
+        print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
+    else:
+        positives = train["conf"] > 0.5
+        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0))
+        state, step, elapsed, seen = None, 0, 0.0, 0
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+    rng = np.random.default_rng([cfg["seed"], step])
+    params = sum(p.numel() for p in net.parameters())
+    print(f"model: {params / 1e6:.2f}M params, input {size}x{size} gray; train {len(train['images'])}, "
+          f"val {len(val['images'])} samples", flush=True)
+
+    budget_s = cfg["budget_minutes"] * 60
+    t_start, t_eval, t_ckpt, t_reload = time.perf_counter(), time.perf_counter(), time.perf_counter(), time.perf_counter()
+    elapsed0, window, window_t, window_n = elapsed, [], time.perf_counter(), 0
+
+    def checkpoint(metrics: dict | None = None) -> None:
+        save(ckpt_path, {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                         "elapsed": elapsed, "seen": seen, "config": cfg, "input_size": size,
+                         "crop_scale": meta["crop_scale"], "dataset": meta,
+                         "shards": sorted(train_shards), "train_samples": len(train["images"]),
+                         "metrics": metrics})
+
+    net.train()
+    while True:
+        elapsed = elapsed0 + time.perf_counter() - t_start
+        if (cfg["max_steps"] and step >= cfg["max_steps"]) or (not cfg["max_steps"] and elapsed >= budget_s):
+            break
+        frac = min(elapsed / budget_s, 1.0)
+        cur_lr = cfg["lr"] * min(1.0, (step + 1) / cfg["warmup_steps"])
+        cur_lr *= cfg["min_lr_frac"] + (1 - cfg["min_lr_frac"]) * 0.5 * (1 + math.cos(math.pi * frac))
+        for g in opt.param_groups:
+            g["lr"] = cur_lr
+
+        idx = rng.integers(0, len(train["images"]), cfg["batch_size"])
+        conf_t = train["conf"][idx]
+        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng)
+        pred, logit = net(to_tensor(images))
+        target = torch.from_numpy(points)
+        positive = torch.from_numpy(conf_t > 0.5)
+        lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"])
+        lm = (lm * positive).sum() / positive.sum().clamp(min=1)
+        cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_t))
+        loss = lm + cfg["conf_weight"] * cl
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        seen += len(idx)
+        window.append((lm.item(), cl.item()))
+        window_n += len(idx)
+
+        if step % cfg["log_every"] == 0:
+            lm_avg, cl_avg = np.mean(window, axis=0)
+            rate = window_n / (time.perf_counter() - window_t)
+            print(f"step {step:6d}  {elapsed / 60:5.1f} min  epoch {seen / len(train['images']):5.2f}  "
+                  f"wing {lm_avg:.3f}  conf-bce {cl_avg:.3f}  lr {cur_lr:.2e}  {rate:.0f} img/s", flush=True)
+            window, window_t, window_n = [], time.perf_counter(), 0
+        now = time.perf_counter()
+        if now - t_eval >= cfg["eval_every_s"]:
+            m = evaluate(net, val)
+            print("val " + "  ".join(f"{k} {v:.4f}" for k, v in m.items()), flush=True)
+            t_eval = now
+        if now - t_ckpt >= cfg["ckpt_every_s"]:
+            checkpoint()
+            t_ckpt = now
+        if now - t_reload >= cfg["reload_every_s"]:
+            before = len(train_shards)
+            load_split(data_dir / "train", train_shards)
+            if len(train_shards) > before:
+                train = stack(train_shards)
+                print(f"data: {len(train['images'])} training samples ({len(train_shards) - before} new shards)", flush=True)
+            t_reload = now
+
+    metrics = evaluate(net, val)
+    print("final val " + "  ".join(f"{k} {v:.4f}" for k, v in metrics.items()), flush=True)
+    checkpoint(metrics)
+    print(f"saved {ckpt_path} (step {step}, {elapsed / 60:.1f} min, {seen / len(train['images']):.2f} epochs)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
