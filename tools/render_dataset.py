@@ -176,11 +176,19 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
     print(f"{split}: {count} samples in {len(shards)} shards, {len(todo)} to render", file=sys.stderr)
     t0, rendered = time.perf_counter(), 0
     jobs = [(str(out), split, s, seed, size, crop_scale, count) for s in todo]
-    with Pool(workers) as pool:
-        for _path, n, _secs in pool.imap_unordered(render_shard, jobs):
+    pool = Pool(workers) if workers > 1 else None
+    try:
+        for _path, n, _secs in (pool.imap_unordered(render_shard, jobs) if pool else map(render_shard, jobs)):
             done += n
             rendered += n
             progress(done, count, t0, rendered)
+    except BaseException:
+        if pool:
+            pool.terminate()   # a failed or interrupted job: finished shards stay, the rest is redone
+        raise
+    if pool:
+        pool.close()
+        pool.join()
     sys.stderr.write("\n")
 
 

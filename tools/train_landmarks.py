@@ -144,6 +144,12 @@ def stack(shards: dict[str, dict]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([s[k] for s in shards.values()]) for k in ("images", "points", "conf", "info")}
 
 
+def hflip(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mirror a crop and its crop-normalised points (pixel u -> S - 1 - u, left/right swapped)."""
+    s = image.shape[1]
+    return image[:, ::-1], points[FLIP_68] * [-1, 1] + [(s - 1) / s, 0]
+
+
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
@@ -157,8 +163,7 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
     for i in range(n):
         img, pts = images[i], points[i]
         if rng.random() < 0.5:
-            img = img[:, ::-1]
-            pts = pts[FLIP_68] * [-1, 1] + [1, 0]
+            img, pts = hflip(img, pts)
         if conf[i] > 0.5 and rng.random() < 0.5:
             angle, scale = rng.normal(0, 6), math.exp(rng.normal(0, 0.05))
             m = cv2.getRotationMatrix2D((s / 2, s / 2), angle, scale)
