@@ -111,7 +111,8 @@ def subscriber_worker(host: str, port: int, count: int, policy: str, record_stag
         ready.wait(READY_TIMEOUT_S)
         conn.send("ready")
     except threading.BrokenBarrierError:
-        conn.send("failed")
+        conn.send(sorted(set(errors)) or ["no frame in time"])
+        return
     start, end = conn.recv()
     window["start"], window["end"] = start, end
     deadline = time.monotonic() + max(0.0, (end - time.monotonic_ns()) / 1e9) + 5.0
@@ -144,9 +145,10 @@ class Subscribers:
 
     def wait_ready(self) -> None:
         for c in self.conns:
-            if not c.poll(READY_TIMEOUT_S + 5) or c.recv() != "ready":
-                raise RuntimeError("subscribers could not connect or got no frame "
-                                   f"within {READY_TIMEOUT_S:.0f} s: is the daemon serving frames?")
+            answer = c.recv() if c.poll(READY_TIMEOUT_S + 5) else ["no answer"]
+            if answer != "ready":
+                raise RuntimeError(f"subscribers could not connect or got no frame within "
+                                   f"{READY_TIMEOUT_S:.0f} s ({'; '.join(answer)}): is the daemon serving?")
 
     def measure(self, start_ns: int, end_ns: int) -> tuple[list[dict], list[str]]:
         for c in self.conns:
