@@ -1,0 +1,442 @@
+"""The OpenVHead Unity bridge against a fake Unity that reads exactly as SocketServer.cs does."""
+
+from __future__ import annotations
+
+import locale
+import re
+import socket
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from facemocap.client.unity import (
+    SEED_UNITS_PER_MM, UNITY_RECEIVE_BUFFER, MassFilter, MassParams, UnityEncoder, UnityLink, UnityOptions,
+    format_message, run_unity_bridge,
+)
+from facemocap.protocol.frame import Frame, Pose
+from facemocap.server.features import openvhead_measures
+from facemocap.server.pose import (
+    SEED_MODEL_POINTS, PoseEstimator, camera_matrix, quaternion_from_rvec, rotation_from_euler, seed_pose,
+)
+
+SIZE = (640, 480)
+
+
+# --- hand-made faces: a 3D face in the seed model's units, projected like a camera would -----------
+
+def face3d(eye_open: float = 1.0, mouth_gap: float = 0.0) -> np.ndarray:
+    """68 points (seed units: x image-right, y up, z towards the camera, nose tip at 0) with the seed
+    model's six points exactly where the seed's PnP expects them."""
+    p = np.zeros((68, 3))
+    u = np.linspace(-np.pi / 2, np.pi / 2, 17)
+    p[0:17] = np.c_[360 * np.sin(u), 150 - 480 * np.cos(u) ** 2, -320 + 255 * np.cos(u)]
+    p[17:22] = np.c_[np.linspace(-280, -60, 5), np.full(5, 250), np.full(5, -110)]
+    p[22:27] = np.c_[np.linspace(60, 280, 5), np.full(5, 250), np.full(5, -110)]
+    p[27:31] = np.c_[np.zeros(4), np.linspace(170, 0, 4), np.linspace(-60, 0, 4)]
+    p[31:36] = np.c_[np.linspace(-70, 70, 5), np.full(5, -40), np.full(5, -40)]
+    h = 17.0 * eye_open
+    for start, sign in ((36, -1), (42, 1)):
+        xs = sign * np.array([225, 185, 135, 95, 135, 185]) if sign < 0 else \
+            np.array([95, 135, 185, 225, 185, 135])
+        p[start:start + 6] = np.c_[xs, 170 + np.array([0, h, h, 0, -h, -h]), np.full(6, -130)]
+    p[48], p[54] = (-100, -150, -80), (100, -150, -80)
+    p[49:54] = np.c_[np.linspace(-60, 60, 5), [-130, -122, -120, -122, -130], np.full(5, -55)]
+    p[55:60] = np.c_[np.linspace(60, -60, 5), [-175, -185, -190, -185, -175], np.full(5, -60)]
+    p[60], p[64] = (-85, -150, -75), (85, -150, -75)
+    p[61:64] = np.c_[np.linspace(-40, 40, 3), np.full(3, -150 + mouth_gap / 2), np.full(3, -60)]
+    p[65:68] = np.c_[np.linspace(40, -40, 3), np.full(3, -150 - mouth_gap / 2), np.full(3, -60)]
+    for i, point in zip((30, 8, 36, 45, 1, 15), SEED_MODEL_POINTS):
+        p[i] = point
+    return p
+
+
+def project(points3d: np.ndarray, rotation: np.ndarray, tvec, size=SIZE) -> np.ndarray:
+    rvec, _ = cv2.Rodrigues(rotation)
+    img, _ = cv2.projectPoints(points3d, rvec, np.asarray(tvec, np.float64), camera_matrix(size), np.zeros(4))
+    return img.reshape(68, 2).astype(np.float32)
+
+
+def make_frame(i: int = 0, yaw=0.0, pitch=0.0, roll=0.0, t=(-40.0, 25.0, 2300.0), eye_open=1.0,
+               face=True, features=None, with_pose=False) -> Frame:
+    r = rotation_from_euler(yaw, pitch, roll)
+    lm = project(face3d(eye_open), r, t)
+    pose = None
+    if with_pose:
+        pose = PoseEstimator().estimate(lm, SIZE)
+    return Frame(frame_id=i, t_capture_ns=i, face=face, image_size=SIZE, landmarks=lm if face else None,
+                 pose=pose, features=dict(features or {}))
+
+
+def moving_frames(n: int):
+    for i in range(n):
+        a = i / 10.0
+        yield make_frame(i, yaw=15 * np.sin(a), pitch=8 * np.cos(a), roll=5 * np.sin(2 * a),
+                         eye_open=0.2 if i % 25 == 0 else 1.0)
+
+
+# --- a fake Unity: SocketServer.cs's receive loop ----------------------------------------------------
+
+FLOAT = re.compile(r"^-?\d+(\.\d+)?$")  # what our sender must produce (C#'s float parse accepts more)
+
+
+def parse_like_unity(read: bytes) -> list[float]:
+    """ParameterServer.cs: ASCII, Split(':'), Convert.ToSingle on fields 0..10. Raises like C# would."""
+    text = read.decode("ascii")
+    fields = text.split(":")
+    if len(fields) != 11:
+        raise ValueError(f"{len(fields)} fields in one read: {text!r}")
+    if not all(FLOAT.match(f) for f in fields):
+        raise ValueError(f"unparsable field in {text!r}")
+    return [float(f) for f in fields]
+
+
+class FakeUnity:
+    """Listen(10) on 127.0.0.1, Accept one client at a time, Receive(1024) in a loop (each read is one
+    message), Sleep(1) between reads, back to Accept on EOF. ``reading=False``: accept but never read."""
+
+    def __init__(self, port: int = 0, reading: bool = True):
+        self.reads: list[bytes] = []
+        self.connections = 0
+        self.reading = threading.Event()
+        if reading:
+            self.reading.set()
+        self._stop = threading.Event()
+        self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.listener.bind(("127.0.0.1", port))
+        self.listener.listen(10)
+        self.listener.settimeout(0.05)
+        self.port = self.listener.getsockname()[1]
+        self._conn: socket.socket | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.listener.accept()
+            except (TimeoutError, socket.timeout):
+                continue
+            except OSError:
+                return
+            self._conn = conn
+            self.connections += 1
+            conn.settimeout(0.05)
+            while not self._stop.is_set():
+                if not self.reading.is_set():
+                    time.sleep(0.01)
+                    continue
+                try:
+                    data = conn.recv(UNITY_RECEIVE_BUFFER)
+                except (TimeoutError, socket.timeout):
+                    continue
+                except OSError:
+                    break
+                if not data:
+                    break
+                self.reads.append(data)
+                time.sleep(0.001)  # SocketServer.cs: Thread.Sleep(1)
+            conn.close()
+
+    def wait_reads(self, n: int, timeout: float = 10.0) -> None:
+        end = time.monotonic() + timeout
+        while len(self.reads) < n and time.monotonic() < end:
+            time.sleep(0.01)
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join(5)
+        if self._conn is not None:
+            self._conn.close()
+        self.listener.close()
+
+
+@pytest.fixture
+def unity():
+    servers: list[FakeUnity] = []
+
+    def start(**kw) -> FakeUnity:
+        s = FakeUnity(**kw)
+        servers.append(s)
+        return s
+
+    yield start
+    for s in servers:
+        s.stop()
+
+
+def free_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def assert_plausible(values: list[float]) -> None:
+    tx, ty, tz, w, x, y, z, le, re_, mw, ml = values
+    assert abs(tx) < 1000 and abs(ty) < 1000 and 500 < tz < 10000        # seed units, face in front
+    assert np.sqrt(w * w + x * x + y * y + z * z) == pytest.approx(1.0, abs=2e-4)  # 4-decimal rounding
+    assert -0.2 < le < 0.6 and -0.2 < re_ < 0.6                          # eyes: ~0.2 open, <0.05 closed
+    assert -0.3 < mw < 1.0 and 0.0 < ml < 1.0
+
+
+# --- message format ------------------------------------------------------------------------------
+
+def test_message_is_eleven_dot_decimal_fields_without_terminator():
+    msg = format_message([-40.19467740820104, 25.145773627123653, 2311.494930430926],
+                         [0.04281, 0.99789, 0.02664, -0.04081],
+                         [0.20256198971623526, 0.218690089202047, 0.05972686346980936, 0.2741776912588])
+    assert msg == (b"-40.194677:25.145774:2311.494930:0.0428:0.9979:0.0266:-0.0408:"
+                   b"0.202562:0.218690:0.059727:0.274178")
+    assert parse_like_unity(msg)[3:7] == [0.0428, 0.9979, 0.0266, -0.0408]
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), 1e12])
+def test_message_refuses_values_unity_cannot_parse(bad):
+    with pytest.raises(ValueError):
+        format_message([0, 0, bad], [1, 0, 0, 0], [0.2, 0.2, 0.1, 0.3])
+    with pytest.raises(ValueError):
+        format_message([0, 0], [1, 0, 0, 0], [0.2, 0.2, 0.1, 0.3])
+
+
+def test_message_uses_dot_decimals_under_a_comma_locale():
+    previous = locale.setlocale(locale.LC_NUMERIC)
+    for name in ("de_DE.UTF-8", "de_DE.utf8", "fr_FR.UTF-8", "fr_FR.utf8"):
+        try:
+            locale.setlocale(locale.LC_NUMERIC, name)
+            break
+        except locale.Error:
+            continue
+    else:
+        pytest.skip("no comma-decimal locale installed (de_DE/fr_FR)")
+    assert locale.localeconv()["decimal_point"] == ","
+    try:
+        msg = format_message([1234.5, -0.25, 2000.125], [0.5, 0.5, 0.5, 0.5], [0.2, 0.21, 0.05, 0.27])
+    finally:
+        locale.setlocale(locale.LC_NUMERIC, previous)
+    assert b"," not in msg
+    parse_like_unity(msg)
+
+
+def test_largest_possible_message_fits_unitys_read_buffer():
+    big = 1e9 - 1
+    msg = format_message([-big] * 3, [-1.0] * 4, [-big] * 4)
+    assert len(msg) <= UNITY_RECEIVE_BUFFER
+
+
+# --- encoder -------------------------------------------------------------------------------------
+
+def test_seed_pose_and_measures_are_the_originals():
+    frame = make_frame(yaw=10, pitch=-5, roll=3)
+    values = parse_like_unity(UnityEncoder().encode(frame))
+    rvec, tvec = seed_pose(frame.landmarks, SIZE)
+    assert values[0:3] == pytest.approx(tvec, abs=1e-6)
+    assert values[3:7] == pytest.approx(quaternion_from_rvec(rvec), abs=5e-5)
+    m = openvhead_measures(frame.landmarks)
+    assert values[7:11] == pytest.approx([m["leftEyeWid"], m["rightEyeWid"], m["mouthWid"], m["mouthLen"]],
+                                         abs=1e-6)
+    assert values[0:3] == pytest.approx([-40, 25, 2300], rel=0.02, abs=2)   # the pose we projected
+    assert_plausible(values)
+
+
+def test_frontal_face_is_pi_about_x_like_the_seed():
+    w, x, y, z = parse_like_unity(UnityEncoder().encode(make_frame()))[3:7]
+    assert abs(w) < 0.01 and abs(abs(x) - 1) < 0.01
+    # and measures of open eyes fall in the seed's typical range
+    le, re_ = parse_like_unity(UnityEncoder().encode(make_frame()))[7:9]
+    assert 0.15 < le < 0.3 and 0.15 < re_ < 0.3
+
+
+def test_no_face_sends_nothing():
+    assert UnityEncoder().encode(make_frame(face=False)) is None
+
+
+def test_daemon_measures_are_used_when_sent():
+    frame = make_frame(features={"leftEyeWid": 0.11, "rightEyeWid": 0.12, "mouthWid": 0.13, "mouthLen": 0.14})
+    assert parse_like_unity(UnityEncoder().encode(frame))[7:11] == [0.11, 0.12, 0.13, 0.14]
+
+
+def test_filtered_pose_agrees_with_the_seed_in_units_and_axes():
+    for yaw, pitch in ((0, 0), (20, 0), (0, 15), (-25, -10)):
+        frame = make_frame(yaw=yaw, pitch=pitch, with_pose=True)
+        seed = parse_like_unity(UnityEncoder().encode(frame))
+        filt = parse_like_unity(UnityEncoder(UnityOptions(pose="filtered")).encode(frame))
+        np.testing.assert_allclose(filt[0:3], np.asarray(frame.pose.translation) * SEED_UNITS_PER_MM, atol=1e-5)
+        assert filt[2] == pytest.approx(seed[2], rel=0.15)   # different 3D models, same scale
+        # same rotation up to the sign of q and the models' shape difference (< 10 degrees here); a
+        # different axis convention would be 90 or 180 degrees off
+        assert abs(np.dot(seed[3:7], filt[3:7])) > np.cos(np.radians(10) / 2)
+
+
+def test_filtered_pose_without_pose_is_skipped_not_sent():
+    assert UnityEncoder(UnityOptions(pose="filtered")).encode(make_frame()) is None
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError):
+        UnityOptions(pose="kalman")
+    with pytest.raises(ValueError):
+        UnityOptions(max_rate_hz=0)
+    with pytest.raises(ValueError):
+        MassParams(ALPHA=1.0)
+
+
+# --- the seed's mass smoothing and blink dead-zone ------------------------------------------------
+
+def test_mass_filter_settles_on_a_step_without_overshoot():
+    f = MassFilter(MassParams())        # KD^2 = 1 > 4*M*KP = 0.16: overdamped, as the seed requires
+    f(0.2)
+    out = np.array([f(0.3) for _ in range(400)])
+    # The seed's discrete system with its lagged D term overshoots a little (~4% of the step).
+    assert out.max() - 0.3 < 0.05 * 0.1
+    assert out[0] == pytest.approx(0.20304)    # first step of the seed's law: D kick (1-ALPHA)*KD*e/T
+    assert np.all(np.diff(out[:10]) > 0)       # rises without ringing at first
+    assert out[-1] == pytest.approx(0.3, abs=1e-3)
+
+
+def test_mass_filter_smooths_noise():
+    rng = np.random.default_rng(0)
+    raw = 0.2 + rng.normal(0, 0.02, 500)
+    f = MassFilter(MassParams(ALPHA=0.8))
+    out = np.array([f(v) for v in raw])
+    assert np.std(out[100:]) < 0.5 * np.std(raw[100:])
+    assert np.mean(out[100:]) == pytest.approx(0.2, abs=0.01)
+
+
+def test_blink_dead_zone_closes_and_reopens_smoothly():
+    opts = UnityOptions(smoothing=MassParams(), blink_threshold=0.05)
+    enc = UnityEncoder(opts)
+    open_, closed = make_frame(eye_open=1.0), make_frame(eye_open=0.0)
+    for _ in range(50):
+        before = parse_like_unity(enc.encode(open_))[7]
+    shut = parse_like_unity(enc.encode(closed))[7:9]
+    assert shut == [0.01, 0.01]
+    reopened = parse_like_unity(enc.encode(open_))[7]
+    assert 0.01 <= reopened < before      # rises from closed, no jump back
+
+
+def test_dead_zone_alone_without_smoothing():
+    enc = UnityEncoder(UnityOptions(blink_threshold=0.05))
+    assert parse_like_unity(enc.encode(make_frame(eye_open=0.0)))[7:9] == [0.01, 0.01]
+    raw = openvhead_measures(make_frame().landmarks)["leftEyeWid"]
+    assert parse_like_unity(enc.encode(make_frame()))[7] == pytest.approx(raw, abs=1e-6)
+
+
+# --- the link: framing, rate cap, waiting, reconnecting, stalls ------------------------------------
+
+def test_rate_cap_spaces_messages_by_one_interval():
+    now = [100.0]
+    sleeps = []
+
+    def sleep(s):
+        sleeps.append(s)
+        now[0] += s
+
+    server = FakeUnity()
+    try:
+        link = UnityLink(UnityOptions(port=server.port, max_rate_hz=50), clock=lambda: now[0], sleep=sleep)
+        for _ in range(3):
+            assert link.send(b"1:2:3:0:1:0:0:0.2:0.2:0.1:0.3")
+        assert sleeps == pytest.approx([0.02, 0.02])
+        now[0] += 1.0                                  # a slow producer is never delayed
+        assert link.send(b"1:2:3:0:1:0:0:0.2:0.2:0.1:0.3")
+        assert len(sleeps) == 2
+        link.close()
+    finally:
+        server.stop()
+
+
+def test_every_read_is_exactly_one_message_at_the_configured_rate(unity):
+    server = unity()
+    stats = run_unity_bridge("unused", 0, UnityOptions(port=server.port, max_rate_hz=60),
+                             frames=moving_frames(90))
+    server.wait_reads(stats.sent)
+    assert stats.sent == 90 and stats.dropped_stalled == 0
+    assert len(server.reads) == 90                     # no coalescing, no splitting
+    for read in server.reads:
+        assert_plausible(parse_like_unity(read))
+
+
+def test_bridge_started_before_unity_connects_once_it_is_up(unity, caplog):
+    port = free_port()
+    link = UnityLink(UnityOptions(port=port, max_rate_hz=100, backoff_s=(0.05, 0.2)))
+    msg = UnityEncoder().encode(make_frame())
+    with caplog.at_level("INFO", logger="facemocap.bridge.unity"):
+        for _ in range(5):
+            assert not link.send(msg)
+            time.sleep(0.06)
+        server = unity(port=port)
+        end = time.monotonic() + 5
+        while not link.send(msg) and time.monotonic() < end:
+            time.sleep(0.01)
+        for _ in range(5):
+            link.send(msg)
+    server.wait_reads(6)
+    assert link.connected and link.stats.connects == 1
+    assert len(server.reads) >= 6 and all(parse_like_unity(r) for r in server.reads)
+    waiting = [r for r in caplog.records if "waiting for Unity" in r.getMessage()]
+    assert len(waiting) == 1                           # said once, not per retry
+    link.close()
+
+
+def test_reconnects_when_unity_restarts_mid_stream(unity):
+    server = unity()
+    port = server.port
+    link = UnityLink(UnityOptions(port=port, max_rate_hz=100, backoff_s=(0.05, 0.2)))
+    enc = UnityEncoder()
+    frames = moving_frames(1000)
+    for _ in range(20):
+        assert link.send(enc.encode(next(frames)))
+    server.wait_reads(20)
+    first = list(server.reads)
+    server.stop()                                      # Unity stopped (Play released)
+    time.sleep(0.1)
+    for _ in range(10):
+        link.send(enc.encode(next(frames)))
+        time.sleep(0.01)
+    assert not link.connected
+    server2 = unity(port=port)                         # Play pressed again
+    end = time.monotonic() + 5
+    while len(server2.reads) < 20 and time.monotonic() < end:
+        link.send(enc.encode(next(frames)))
+        time.sleep(0.01)
+    assert link.stats.connects == 2 and link.stats.disconnects == 1
+    assert len(first) == 20 and len(server2.reads) >= 20
+    for read in first + server2.reads:
+        assert_plausible(parse_like_unity(read))
+    link.close()
+
+
+def test_unity_that_never_reads_never_blocks_the_bridge_and_memory_stays_bounded(unity):
+    server = unity(reading=False)
+    link = UnityLink(UnityOptions(port=server.port, max_rate_hz=100000))
+    msg = UnityEncoder().encode(make_frame())
+    done = threading.Event()
+
+    def pump():
+        for _ in range(20000):
+            link.send(msg)
+            assert len(link._pending) < len(msg)        # at most one message's tail is ever kept
+        done.set()
+
+    t = threading.Thread(target=pump, daemon=True)
+    t.start()
+    t.join(60)
+    assert done.is_set(), "send blocked on a receiver that does not read"
+    assert link.stats.dropped_stalled > 0
+    assert link.stats.sent * len(msg) < 20000 * len(msg) / 2   # most frames were dropped, not queued
+    # Unity reads again: after the stale backlog drains, every read is one message again.
+    server.reading.set()
+    link.options.max_rate_hz = 60
+    time.sleep(0.5)
+    before = len(server.reads)
+    for _ in range(30):
+        link.send(msg)
+    server.wait_reads(before + 30)
+    tail = server.reads[-20:]
+    assert all(parse_like_unity(r) for r in tail)
+    link.close()
