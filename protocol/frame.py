@@ -25,6 +25,20 @@ F_SCHEMA, F_ID, F_T_CAPTURE, F_T_PROCESSED, F_T_PUBLISHED, F_FACE, F_IMAGE_SIZE,
     F_GROUND_TRUTH, F_PREVIEW = range(17)
 N_FIELDS = 17
 
+# Position names, in order (for describe and other implementations). Append only.
+FIELD_NAMES = ("schema", "frame_id", "t_capture_ns", "t_processed_ns", "t_published_ns", "face", "image_size",
+               "box", "face_confidence", "landmarks", "confidence", "pose", "features", "events", "timings",
+               "ground_truth", "preview")
+POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "qw", "qx", "qy", "qz", "yaw_deg", "pitch_deg", "roll_deg",
+              "tx", "ty", "tz", "reprojection_error")
+
+# Names a subscriber may select (frames.subscribe "fields"); schema, id, timestamps and the face flag
+# are always sent. The preview JPEG is selected by the subscription's "preview" flag instead.
+SELECTABLE_FIELDS = {"image_size": F_IMAGE_SIZE, "box": F_BOX, "face_confidence": F_FACE_CONFIDENCE,
+                     "landmarks": F_LANDMARKS, "confidence": F_CONFIDENCE, "pose": F_POSE,
+                     "features": F_FEATURES, "events": F_EVENTS, "timings": F_TIMINGS,
+                     "ground_truth": F_GROUND_TRUTH}
+
 
 @dataclass
 class Pose:
@@ -68,6 +82,9 @@ class Frame:
     timings_ms: dict[str, float] = field(default_factory=dict)  # per pipeline stage
     ground_truth: dict[str, Any] | None = None              # synthetic source only
     preview_jpeg: bytes | None = None                       # only for subscribers who ask
+    # Local only, never on the wire: the receiver's time.monotonic_ns() when the client library
+    # decoded it. Same host: same clock as the daemon's. Other host: add Client.clock_offset_ns.
+    t_received_ns: int = 0
 
 
 def _f32_bytes(a: np.ndarray | None, shape: tuple[int, ...]) -> bytes | None:
