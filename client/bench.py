@@ -361,7 +361,8 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
         "stages_ms": {k: {q: v for q, v in summary_ms(merged([h])).items() if q in ("p50", "p99")}
                       for k, h in stages.items()},
         "daemon": {"cpu_percent": None if cpu0 is None else 100.0 * (cpu1 - cpu0) / (t1 - t0),
-                   "rss_mb": None if rss[0] is None else max(rss)},
+                   "rss_mb": None if rss[0] is None else max(rss),     # peak; start/end show growth
+                   "rss_start_mb": rss[0], "rss_end_mb": rss[-1]},
         "duration_s": opts.duration_s,
         "errors": sorted(set(errors)),
         "histograms": {"e2e_us": merged([r["e2e"] for r in recs]).encode().decode(),
