@@ -33,12 +33,14 @@ import numpy as np
 
 from facemocap.protocol.frame import Frame
 from facemocap.server.features import OPENVHEAD_NAMES, openvhead_measures
-from facemocap.server.pose import FACE_MODEL_MM, SEED_MODEL_POINTS, quaternion_from_rvec, seed_pose
+from facemocap.server.pose import (
+    FACE_MODEL_MM, SEED_MODEL_POINTS, continuous_quaternion, quaternion_from_rvec, seed_pose)
 
 log = logging.getLogger("facemocap.bridge.unity")
 
 DEFAULT_UNITY_HOST = "127.0.0.1"
 DEFAULT_UNITY_PORT = 1755
+UNITY_FIELDS = ["image_size", "landmarks", "pose", "features"]  # all it reads (the daemon sends only these)
 UNITY_RECEIVE_BUFFER = 1024   # SocketServer.cs reads into a 1024-byte buffer: a message must fit
 _MAX_ABS = 1e9                # beyond this a number is not a pose (and would blow the fixed format up)
 
@@ -102,6 +104,10 @@ class UnityOptions:
     port: int = DEFAULT_UNITY_PORT
     max_rate_hz: float = 60.0         # never two messages closer than 1/max_rate_hz (receiver frames)
     pose: str = "seed"                # "seed": six-point EPnP as the original; "filtered": the daemon's
+    # The seed's w = cos(theta/2) >= 0 makes q flip to -q whenever the head pitches through level
+    # (w = 0 there, because frontal is pi about x); a receiver that filters q per component then swings
+    # through zero. True keeps q in one hemisphere (same rotations). The filtered pose always does.
+    continuous_quaternion: bool = False
     smoothing: MassParams | None = None   # None: send raw measures (Unity's scene smooths them itself)
     eye_alpha: float = 0.8            # the seed's ALPHA for the two eye channels
     blink_threshold: float | None = None  # eye value below this is sent as closed_value (seed: 0.05)
@@ -148,6 +154,7 @@ class UnityEncoder:
             eye = replace(o.smoothing, ALPHA=o.eye_alpha)
             self._filters = {n: MassFilter(eye if "Eye" in n else o.smoothing) for n in OPENVHEAD_NAMES}
         self._warned: set[str] = set()
+        self._last_q: tuple[float, float, float, float] | None = None
 
     def _warn_once(self, key: str, text: str) -> None:
         if key not in self._warned:
@@ -161,7 +168,10 @@ class UnityEncoder:
                 raise ValueError("frame has no pose")
             return np.asarray(frame.pose.translation) * SEED_UNITS_PER_MM, tuple(frame.pose.quaternion)
         rvec, tvec = seed_pose(frame.landmarks, frame.image_size)
-        return tvec, quaternion_from_rvec(rvec)
+        q = quaternion_from_rvec(rvec)
+        if self.options.continuous_quaternion:
+            q = self._last_q = continuous_quaternion(q, self._last_q)
+        return tvec, q
 
     def measures(self, frame: Frame) -> list[float]:
         """The four OpenVHead measures: the daemon's when it sent them, else computed from landmarks."""
@@ -350,7 +360,7 @@ def run_unity_bridge(daemon_host: str, daemon_port: int, options: UnityOptions |
     encoder, link = UnityEncoder(options), UnityLink(options)
     if frames is None:
         from facemocap.client.bridges import daemon_frames
-        frames = daemon_frames(daemon_host, daemon_port, stop=stop)
+        frames = daemon_frames(daemon_host, daemon_port, fields=UNITY_FIELDS, stop=stop)
     try:
         for frame in frames:
             if stop is not None and stop.is_set():

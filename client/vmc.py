@@ -43,6 +43,7 @@ log = logging.getLogger("facemocap.bridge.vmc")
 
 DEFAULT_VMC_HOST = "127.0.0.1"
 DEFAULT_VMC_PORT = 39539   # the VMC "marionette" port; performers take assistants on 39540
+VMC_FIELDS = ["pose", "features"]  # all it reads (the daemon sends only these)
 
 # Apple ARKit's 52 blendshape names (ARFaceAnchor.BlendShapeLocation): the lingua franca receivers
 # map by name. Any feature of the frame with one of these names is forwarded as is.
@@ -211,7 +212,7 @@ def run_vmc_bridge(daemon_host: str, daemon_port: int, options: VmcOptions | Non
     log.info("sending VMC to %s:%d", options.host, options.port)
     if frames is None:
         from facemocap.client.bridges import daemon_frames
-        frames = daemon_frames(daemon_host, daemon_port, stop=stop)
+        frames = daemon_frames(daemon_host, daemon_port, fields=VMC_FIELDS, stop=stop)
     try:
         for frame in frames:
             if stop is not None and stop.is_set():

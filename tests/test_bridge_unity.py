@@ -97,7 +97,7 @@ class FakeUnity:
     """Listen(10) on 127.0.0.1, Accept one client at a time, Receive(1024) in a loop (each read is one
     message), Sleep(1) between reads, back to Accept on EOF. ``reading=False``: accept but never read."""
 
-    def __init__(self, port: int = 0, reading: bool = True):
+    def __init__(self, port: int = 0, reading: bool = True, rcvbuf: int | None = None):
         self.reads: list[bytes] = []
         self.connections = 0
         self.reading = threading.Event()
@@ -106,6 +106,8 @@ class FakeUnity:
         self._stop = threading.Event()
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if rcvbuf:  # inherited by accepted sockets: a stalled reader's backlog fills sooner
+            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.listener.bind(("127.0.0.1", port))
         self.listener.listen(10)
         self.listener.settimeout(0.05)
@@ -249,6 +251,19 @@ def test_frontal_face_is_pi_about_x_like_the_seed():
     # and measures of open eyes fall in the seed's typical range
     le, re_ = parse_like_unity(UnityEncoder().encode(make_frame()))[7:9]
     assert 0.15 < le < 0.3 and 0.15 < re_ < 0.3
+
+
+def test_seed_quaternion_flips_through_level_gaze_unless_kept_continuous():
+    def stream(options):
+        enc = UnityEncoder(options)
+        return np.array([parse_like_unity(enc.encode(make_frame(pitch=p, yaw=3)))[3:7]
+                         for p in np.linspace(-6, 6, 13)])
+    seed = stream(UnityOptions())
+    dots = np.sum(seed[1:] * seed[:-1], axis=1)
+    assert (dots < 0).sum() == 1                   # the original's q jumps to -q at pitch 0
+    kept = stream(UnityOptions(continuous_quaternion=True))
+    assert np.all(np.sum(kept[1:] * kept[:-1], axis=1) > 0.99)
+    np.testing.assert_allclose(np.abs(kept), np.abs(seed))   # same rotations, only the sign differs
 
 
 def test_no_face_sends_nothing():
@@ -440,3 +455,118 @@ def test_unity_that_never_reads_never_blocks_the_bridge_and_memory_stays_bounded
     tail = server.reads[-20:]
     assert all(parse_like_unity(r) for r in tail)
     link.close()
+
+
+# --- end to end: daemon transport -> bridge -> fake Unity ---------------------------------------
+
+class Daemon:
+    """The daemon's transport (FrameServer) publishing hand-made moving faces at ``fps``."""
+
+    def __init__(self, port: int = 0, fps: float = 60.0):
+        from facemocap.protocol.frame import FrameCodec
+        from facemocap.server.features import OPENVHEAD_NAMES
+        from facemocap.server.transport import FrameServer, ServerOptions
+
+        self.server = FrameServer(ServerOptions(port=port), codec=FrameCodec(list(OPENVHEAD_NAMES), [])).start()
+        self.server.set_health("SERVING")
+        self.port = self.server.port
+        self.frames = [make_frame(i, yaw=15 * np.sin(i / 10), with_pose=True) for i in range(60)]
+        self.frames[7].face = False                 # some frames without a face
+        self.frames[7].landmarks = self.frames[7].pose = None
+        self.published = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(fps,), daemon=True)
+        self._thread.start()
+
+    def _run(self, fps):
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            f = self.frames[self.published % len(self.frames)]
+            f.frame_id, f.t_capture_ns = self.published, time.monotonic_ns()
+            self.server.publish(f)
+            self.published += 1
+            next_t += 1 / fps
+            self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(5)
+        self.server.close()
+
+
+@pytest.fixture
+def daemon():
+    started: list[Daemon] = []
+
+    def start(**kw) -> Daemon:
+        d = Daemon(**kw)
+        started.append(d)
+        return d
+
+    yield start
+    for d in started:
+        d.close()
+
+
+def start_bridge(daemon_port: int, options: UnityOptions):
+    stop = threading.Event()
+    result = {}
+    t = threading.Thread(target=lambda: result.update(stats=run_unity_bridge("127.0.0.1", daemon_port, options,
+                                                                              stop=stop)), daemon=True)
+    t.start()
+
+    def finish():
+        stop.set()
+        t.join(10)
+        assert not t.is_alive(), "bridge did not stop"
+        return result["stats"]
+    return finish
+
+
+def test_daemon_to_bridge_to_unity_with_several_bridges_at_once(daemon, unity):
+    d = daemon()
+    seed_unity, filtered_unity = unity(), unity()
+    stop_a = start_bridge(d.port, UnityOptions(port=seed_unity.port))
+    stop_b = start_bridge(d.port, UnityOptions(port=filtered_unity.port, pose="filtered", smoothing=MassParams()))
+    seed_unity.wait_reads(60)
+    filtered_unity.wait_reads(60)
+    a, b = stop_a(), stop_b()
+    for server, stats in ((seed_unity, a), (filtered_unity, b)):
+        assert len(server.reads) >= 60 and len(server.reads) == stats.sent   # one read per message
+        for read in server.reads:
+            assert_plausible(parse_like_unity(read))
+
+
+def test_bridge_survives_the_daemon_restarting(daemon, unity):
+    d = daemon()
+    port = d.port
+    server = unity()
+    finish = start_bridge(port, UnityOptions(port=server.port))
+    server.wait_reads(20)
+    d.close()                                           # daemon stops...
+    time.sleep(0.5)
+    n_down = len(server.reads)
+    daemon(port=port)                                   # ...and comes back on the same port
+    server.wait_reads(n_down + 20)
+    stats = finish()
+    assert len(server.reads) >= n_down + 20
+    assert stats.connects == 1                          # Unity's connection was kept throughout
+    assert all(parse_like_unity(r) for r in server.reads)
+
+
+def test_stuck_unity_never_slows_the_daemon_or_other_subscribers(daemon, unity):
+    from facemocap.client import Client
+
+    d = daemon(fps=120)
+    stuck = unity(reading=False, rcvbuf=4096)
+    finish = start_bridge(d.port, UnityOptions(port=stuck.port, max_rate_hz=1000))
+    lags = []
+    with Client("127.0.0.1", d.port) as c:
+        for i, frame in enumerate(c.subscribe(policy="latest")):
+            if i > 20:
+                lags.append(d.published - frame.frame_id)   # frames behind the newest published
+            if i == 400:
+                break
+    stats = finish()
+    assert stats.dropped_stalled > 0                       # the bridge dropped for the stuck engine
+    assert np.median(lags) <= 3                            # the other subscriber stayed fresh

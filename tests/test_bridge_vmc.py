@@ -221,3 +221,36 @@ def test_sending_to_a_missing_receiver_never_raises():
     results = [sender.send(datagram) for _ in range(20)]
     assert results[0] and sender.stats.sent + sender.stats.send_errors == 20
     sender.close()
+
+
+def test_daemon_to_vmc_bridge_end_to_end():
+    import threading
+
+    from facemocap.protocol.frame import FrameCodec
+    from facemocap.server.transport import DUMMY_FEATURES, DUMMY_STAGES, DummyPublisher, FrameServer, ServerOptions
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5)
+    server = FrameServer(ServerOptions(port=0), codec=FrameCodec(DUMMY_FEATURES, DUMMY_STAGES)).start()
+    stop = threading.Event()
+    bridge = threading.Thread(target=run_vmc_bridge, daemon=True,
+                              args=("127.0.0.1", server.port, VmcOptions(port=rx.getsockname()[1]), stop))
+    try:
+        with DummyPublisher(server, fps=60):
+            bridge.start()
+            bundles = [decode(rx.recv(65536)) for _ in range(30)]
+            stop.set()            # honoured at the next frame, so while frames still flow
+            bridge.join(10)
+    finally:
+        stop.set()
+        server.close()
+        rx.close()
+    assert not bridge.is_alive()
+    for msgs in bundles:
+        blends = {m.params[0]: m.params[1] for m in msgs if m.address == "/VMC/Ext/Blend/Val"}
+        assert set(DUMMY_FEATURES) <= set(blends) and set(VRM_PRESETS) <= set(blends)
+        assert all(0.0 <= v <= 1.0 for v in blends.values())
+        head = next(m for m in msgs if m.address == "/VMC/Ext/Bone/Pos")
+        assert np.linalg.norm(head.params[4:8]) == pytest.approx(1.0, abs=1e-6)
+        assert [m.address for m in msgs][-2:] == ["/VMC/Ext/OK", "/VMC/Ext/T"]
