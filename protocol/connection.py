@@ -263,6 +263,7 @@ class Connection:
         self._buf = bytearray()
         self._pos = 0
         self._magic_ok = False
+        self._greeted = False            # the peer's HELLO/WELCOME has been read
         self._eof = False
         self._magic_sent = False
         self._next_ping_id = 1
@@ -347,15 +348,15 @@ class Connection:
             kind = Kind(kind_n)
         except ValueError:
             raise _Fail(StatusCode.UNIMPLEMENTED, f"unknown frame kind {kind_n}") from None
-        limit = self.limits.max_frame_size if self.handshake_done else self.limits.max_metadata_size
+        limit = self.limits.max_frame_size if self._greeted else self.limits.max_metadata_size
         if length > limit:
             raise _Fail(StatusCode.RESOURCE_EXHAUSTED, f"frame of {length} bytes exceeds the limit of {limit}")
         if kind not in self._receives:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"{kind.name} may not be sent to a {self.role.value}")
         first = Kind.HELLO if self.role is SERVER else Kind.WELCOME
-        if not self.handshake_done and kind is not first and kind is not Kind.GOAWAY:
+        if not self._greeted and kind is not first and kind is not Kind.GOAWAY:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"expected {first.name} first, got {kind.name}")
-        if self.handshake_done and kind is first:
+        if self._greeted and kind is first:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"duplicate {kind.name}")
         if (kind in _CONNECTION_KINDS) != (stream_id == 0):
             raise _Fail(StatusCode.INVALID_ARGUMENT,
@@ -450,6 +451,7 @@ class Connection:
             if not isinstance(client, str):
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "HELLO client must be a string")
             self.peer_limits = _limits_of(v.get("limits"))
+            self._greeted = True
             return Hello(versions, token, client, self.peer_limits)
         if kind is Kind.WELCOME:
             v = _need_map(_unpack(payload), "WELCOME")
@@ -459,7 +461,7 @@ class Connection:
             if not isinstance(server, str) or not isinstance(clock, dict):
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "WELCOME server must be a string, clock a map")
             self.peer_limits = _limits_of(v.get("limits"))
-            self.handshake_done = True
+            self.handshake_done = self._greeted = True
             return Welcome(version, server, self.peer_limits, clock)
         raise AssertionError(kind)  # pragma: no cover - every kind is handled above
 
