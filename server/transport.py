@@ -124,8 +124,10 @@ class _Subscription:
             return True
         if t_ns < self.next_due_ns:
             return False
-        # Keep the average at max_rate despite jitter, but never bank more than one interval.
-        self.next_due_ns = max(self.next_due_ns + self.interval_ns, t_ns)
+        # Keep to a grid of max_rate (jitter below one interval does not lower the rate); after a
+        # longer gap start a new grid, so a pause never banks a burst.
+        late = t_ns - self.next_due_ns
+        self.next_due_ns = (self.next_due_ns if late < self.interval_ns else t_ns) + self.interval_ns
         return True
 
     def offer(self, payload: bytes) -> None:
@@ -162,7 +164,7 @@ class _Subscription:
     def stats(self) -> dict[str, Any]:
         return {"peer": self.conn.peer, "stream": self.stream_id, "policy": self.policy, "sent": self.sent,
                 "dropped": self.dropped, "skipped": self.skipped, "queued": len(self.queue),
-                "credits": self.credits, "preview": self.preview,
+                "credits": self.credits, "preview": self.preview, "buffered_bytes": self.conn.buffered_bytes(),
                 "fields": None if self.key[0] is None else sorted(self.key[0])}
 
 
@@ -232,6 +234,10 @@ class _ServerConnection(asyncio.Protocol):
         self.proto.receive_data(b"")
         self._process(time.monotonic_ns())
         return None
+
+    def buffered_bytes(self) -> int:
+        """Bytes written but not yet taken by the kernel (bounded by write_buffer_cap + one frame)."""
+        return self.transport.get_write_buffer_size() if self.transport is not None else 0
 
     # output
     def write(self, data: bytes) -> None:
