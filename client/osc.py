@@ -12,6 +12,7 @@ prefixed by their int32 size.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 
@@ -22,6 +23,7 @@ _FLOAT32_MAX = 3.4028234663852886e38
 OscArgument = int | float | str
 
 
+@functools.lru_cache(maxsize=1024)  # addresses, type tags and blendshape names repeat every frame
 def _string(s: str) -> bytes:
     try:
         b = s.encode("ascii")
