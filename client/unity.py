@@ -295,8 +295,9 @@ class UnityLink:
             return 0
 
     def send(self, msg: bytes) -> bool:
-        """Send one message; True if it went out whole. Drops it (False) when Unity is absent or
-        not reading; Unity's scene keeps applying the last values it read."""
+        """Send one message; True if it was written (a tail the kernel did not take is finished before
+        anything else). False: dropped, because Unity is absent or not reading; its scene keeps
+        applying the last values it read."""
         if len(msg) > UNITY_RECEIVE_BUFFER:
             raise ValueError(f"message of {len(msg)} bytes exceeds Unity's {UNITY_RECEIVE_BUFFER}-byte read")
         now = self._clock()

@@ -537,7 +537,8 @@ def test_daemon_to_bridge_to_unity_with_several_bridges_at_once(daemon, unity):
             assert_plausible(parse_like_unity(read))
 
 
-def test_bridge_survives_the_daemon_restarting(daemon, unity):
+def test_bridge_survives_the_daemon_restarting(daemon, unity, caplog):
+    caplog.set_level("INFO", logger="facemocap.bridge")
     d = daemon()
     port = d.port
     server = unity()
@@ -552,6 +553,9 @@ def test_bridge_survives_the_daemon_restarting(daemon, unity):
     assert len(server.reads) >= n_down + 20
     assert stats.connects == 1                          # Unity's connection was kept throughout
     assert all(parse_like_unity(r) for r in server.reads)
+    said = [r.getMessage() for r in caplog.records if r.name == "facemocap.bridge"]
+    assert sum("subscribed to the daemon" in m for m in said) == 2
+    assert sum("unavailable" in m for m in said) == 1  # once, however many retries
 
 
 def test_stuck_unity_never_slows_the_daemon_or_other_subscribers(daemon, unity):
