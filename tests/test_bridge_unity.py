@@ -524,13 +524,27 @@ def start_bridge(daemon_port: int, options: UnityOptions):
 
 
 def test_daemon_to_bridge_to_unity_with_several_bridges_at_once(daemon, unity):
+    from facemocap.client.vmc import VmcOptions, run_vmc_bridge
+
     d = daemon()
     seed_unity, filtered_unity = unity(), unity()
     stop_a = start_bridge(d.port, UnityOptions(port=seed_unity.port))
     stop_b = start_bridge(d.port, UnityOptions(port=filtered_unity.port, pose="filtered", smoothing=MassParams()))
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)           # and a VMC bridge beside them
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5)
+    stop_vmc = threading.Event()
+    vmc = threading.Thread(target=run_vmc_bridge, daemon=True,
+                           args=("127.0.0.1", d.port, VmcOptions(port=rx.getsockname()[1]), stop_vmc))
+    vmc.start()
+    datagrams = [rx.recv(65536) for _ in range(30)]
     seed_unity.wait_reads(60)
     filtered_unity.wait_reads(60)
+    stop_vmc.set()
+    vmc.join(10)
+    rx.close()
     a, b = stop_a(), stop_b()
+    assert not vmc.is_alive() and all(g.startswith(b"#bundle\0") for g in datagrams)
     for server, stats in ((seed_unity, a), (filtered_unity, b)):
         assert len(server.reads) >= 60 and len(server.reads) == stats.sent   # one read per message
         for read in server.reads:
