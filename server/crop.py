@@ -45,3 +45,11 @@ def eye_line_angle(points68: np.ndarray) -> float:
     """Roll of the face in degrees from the outer eye corners (36, 45); rotating by it levels the eyes."""
     d = points68[45] - points68[36]
     return float(np.degrees(np.arctan2(d[1], d[0])))
+
+
+def crop_for_points(points68: np.ndarray, crop_scale: float, level: bool = True) -> tuple[tuple[float, float], float, float]:
+    """(center, size, angle_deg) of the crop the model expects around a face with these landmarks: the
+    tight box's centre, ``crop_scale`` x its longer side, levelled by the eye line (or 0 if not ``level``)."""
+    x0, y0, x1, y1 = box_of(points68)
+    angle = eye_line_angle(points68) if level else 0.0
+    return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), angle

@@ -1,0 +1,88 @@
+"""Face detection: OpenCV's Haar frontal-face cascade (shipped in ``cv2.data``) on contrast-equalised gray.
+
+It runs only when the tracker has no face. Its parameters were chosen by measurement (docs/capture.md):
+the detection rate on the real frontal clips and the cost per frame. Its box is not the landmark box:
+``crop_for_box`` maps it to the crop the landmark model expects, with offsets measured on renders.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class DetectorOptions:
+    cascade: str = "haarcascade_frontalface_default.xml"   # a file in cv2.data.haarcascades, or a path
+    detect_width: int = 320       # the image is downscaled to this width first (cost grows with pixels)
+    scale_factor: float = 1.1
+    min_neighbors: int = 4
+    min_face_fraction: float = 0.12   # smallest face, as a fraction of the image's shorter side
+    equalize: str = "hist"        # "hist", "clahe" or "none"
+    max_faces: int = 1
+
+
+@dataclass
+class Detection:
+    box: tuple[float, float, float, float]   # x0, y0, x1, y1 in image pixels
+    score: float                             # cascade neighbours (more = surer)
+
+
+# Haar box -> tight 68-point box (see docs/capture.md): the landmark box's centre relative to the Haar
+# box centre, and its longer side, in Haar-box widths. Medians over 385 frames of the real clips d3, d18
+# and WDA (the default cascade's box against dlib's reference landmarks): dx -0.02, dy 0.17, side 0.85.
+BOX_TO_LANDMARKS = {"dx": 0.0, "dy": 0.17, "side": 0.85}
+
+
+class CascadeDetector:
+    def __init__(self, options: DetectorOptions | None = None):
+        self.options = options or DetectorOptions()
+        name = self.options.cascade
+        path = Path(name) if Path(name).is_file() else Path(cv2.data.haarcascades) / name
+        self._cascade = cv2.CascadeClassifier(str(path))
+        if self._cascade.empty():
+            raise FileNotFoundError(f"cannot load the Haar cascade {path}")
+        self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+
+    def gray(self, image: np.ndarray) -> np.ndarray:
+        g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        if self.options.equalize == "hist":
+            return cv2.equalizeHist(g)
+        if self.options.equalize == "clahe":
+            return self._clahe.apply(g)
+        return g
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Faces, largest first (at most ``max_faces``)."""
+        o = self.options
+        h, w = image.shape[:2]
+        scale = min(1.0, o.detect_width / float(w)) if o.detect_width else 1.0
+        small = image if scale == 1.0 else cv2.resize(image, (round(w * scale), round(h * scale)),
+                                                      interpolation=cv2.INTER_AREA)
+        g = self.gray(small)
+        min_side = max(16, int(o.min_face_fraction * min(g.shape[:2])))
+        boxes, neighbours = self._cascade.detectMultiScale2(
+            g, scaleFactor=o.scale_factor, minNeighbors=o.min_neighbors, minSize=(min_side, min_side))
+        found = [Detection((x / scale, y / scale, (x + bw) / scale, (y + bh) / scale), float(n))
+                 for (x, y, bw, bh), n in zip(np.asarray(boxes).reshape(-1, 4), np.asarray(neighbours).reshape(-1))]
+        found.sort(key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]), reverse=True)
+        return found[: max(1, o.max_faces)]
+
+
+def landmark_box_for(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
+    """The tight 68-point box expected inside a Haar box (square, from the measured mapping)."""
+    x0, y0, x1, y1 = box
+    bw = x1 - x0
+    cx = (x0 + x1) / 2 + BOX_TO_LANDMARKS["dx"] * bw
+    cy = (y0 + y1) / 2 + BOX_TO_LANDMARKS["dy"] * bw
+    half = BOX_TO_LANDMARKS["side"] * bw / 2
+    return cx - half, cy - half, cx + half, cy + half
+
+
+def crop_for_box(box: tuple[float, float, float, float], crop_scale: float) -> tuple[tuple[float, float], float, float]:
+    """(center, size, angle) of the model's crop for a detection box (or a user-given face box)."""
+    x0, y0, x1, y1 = landmark_box_for(box)
+    return ((x0 + x1) / 2, (y0 + y1) / 2), crop_scale * (x1 - x0), 0.0

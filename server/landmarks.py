@@ -1,0 +1,165 @@
+"""The 68-point landmark model under onnxruntime.
+
+Everything the runtime must know about a model (input size, channels, normalisation, crop scale,
+version, provenance, whether it is a placeholder) is read from the ONNX file's metadata, see
+docs/architecture.md. The model sees one crop (``facemocap.server.crop``: centre, side, angle) and
+answers 68 points in crop-normalised coordinates plus a confidence that a face fills the crop.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from facemocap.server.crop import crop, crop_matrix, from_crop
+
+log = logging.getLogger(__name__)
+
+N_POINTS = 68
+MAX_INPUT_SIZE = 1024   # refuse absurd metadata before allocating
+
+
+class ModelUnavailable(RuntimeError):
+    """The landmark model cannot be used (missing, corrupt, unsupported, or onnxruntime failed)."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    path: str
+    input_size: int
+    channels: str                  # "gray" or "bgr"
+    mean: float
+    std: float
+    crop_scale: float
+    landmark_order: str
+    version: str
+    training_data: str
+    placeholder: bool
+
+    def describe(self) -> dict:
+        return {"path": self.path, "version": self.version, "input_size": self.input_size,
+                "channels": self.channels, "crop_scale": self.crop_scale,
+                "training_data": self.training_data, "placeholder": self.placeholder}
+
+
+@dataclass
+class LandmarkResult:
+    points: np.ndarray             # (68, 2) float32 image pixels
+    point_confidence: np.ndarray   # (68,) float32 in 0..1
+    face_confidence: float         # 0..1: a face fills the crop
+
+
+def default_model_path() -> Path:
+    return Path(str(importlib.resources.files("facemocap") / "models" / "landmarks.onnx"))
+
+
+def _info_from_metadata(path: str, meta: dict[str, str]) -> ModelInfo:
+    def get(key: str, default: str | None = None) -> str:
+        value = meta.get(f"facemocap.{key}", default)
+        if value is None:
+            raise ModelUnavailable(f"{path}: metadata facemocap.{key} is missing")
+        return value
+
+    try:
+        info = ModelInfo(
+            path=path, input_size=int(get("input_size")), channels=get("channels").lower(),
+            mean=float(get("mean")), std=float(get("std")), crop_scale=float(get("crop_scale")),
+            landmark_order=get("landmark_order", "ibug68"), version=get("version", "unknown"),
+            training_data=get("training_data", "unknown"),
+            placeholder=get("placeholder", "false").strip().lower() in ("1", "true", "yes"))
+    except ValueError as e:
+        raise ModelUnavailable(f"{path}: bad metadata value ({e})") from None
+    if not 8 <= info.input_size <= MAX_INPUT_SIZE:
+        raise ModelUnavailable(f"{path}: input_size {info.input_size} out of range")
+    if info.channels not in ("gray", "bgr"):
+        raise ModelUnavailable(f"{path}: channels must be gray or bgr, not {info.channels!r}")
+    if info.std <= 0 or info.crop_scale <= 0:
+        raise ModelUnavailable(f"{path}: std and crop_scale must be positive")
+    if info.landmark_order != "ibug68":
+        raise ModelUnavailable(f"{path}: landmark order {info.landmark_order!r} is not ibug68")
+    return info
+
+
+class LandmarkModel:
+    """One loaded model. ``predict`` is not thread-safe per instance (one capture loop owns it)."""
+
+    def __init__(self, session, info: ModelInfo):
+        self._session = session
+        self.info = info
+        self._input = session.get_inputs()[0].name
+        names = [o.name for o in session.get_outputs()]
+        if "landmarks" not in names or "confidence" not in names:
+            raise ModelUnavailable(f"{info.path}: outputs must be 'landmarks' and 'confidence', got {names}")
+        self._outputs = ["landmarks", "confidence"]
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, threads: int = 1) -> "LandmarkModel":
+        """Load the packaged model (or ``path``); raises ModelUnavailable with the reason."""
+        path = Path(path) if path is not None else default_model_path()
+        if not path.is_file():
+            raise ModelUnavailable(f"no landmark model at {path}")
+        try:
+            import onnxruntime as ort
+        except Exception as e:  # noqa: BLE001 - a broken install must degrade, not crash
+            raise ModelUnavailable(f"onnxruntime cannot be imported: {e}") from None
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = max(1, int(threads))
+        options.inter_op_num_threads = 1
+        options.log_severity_level = 3
+        try:
+            session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+            meta = dict(session.get_modelmeta().custom_metadata_map)
+        except Exception as e:  # noqa: BLE001 - corrupt files raise assorted onnxruntime errors
+            raise ModelUnavailable(f"{path}: onnxruntime cannot load it ({type(e).__name__}: {e})") from None
+        info = _info_from_metadata(str(path), meta)
+        model = cls(session, info)
+        model._check_runs()
+        if info.placeholder:
+            log.warning("landmark model %s is a PLACEHOLDER (not accurate): %s", path, info.training_data)
+        return model
+
+    def _check_runs(self) -> None:
+        """One inference on a blank crop, so a model that loads but cannot run fails here, not per frame."""
+        try:
+            self.predict(np.zeros((self.info.input_size, self.info.input_size, 3), np.uint8),
+                         (self.info.input_size / 2, self.info.input_size / 2), self.info.input_size, 0.0)
+        except ModelUnavailable:
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise ModelUnavailable(f"{self.info.path}: inference fails ({type(e).__name__}: {e})") from None
+
+    def prepare(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float):
+        """The model's input tensor (1, C, S, S) for one crop, and the crop matrix."""
+        s = self.info.input_size
+        m = crop_matrix(center, size, angle, s)
+        if self.info.channels == "gray" and image.ndim == 3:
+            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        elif self.info.channels == "bgr" and image.ndim == 2:
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+        patch = crop(image, m, s).astype(np.float32)
+        patch = (patch * (1.0 / 255.0) - self.info.mean) * (1.0 / self.info.std)
+        tensor = patch[None, None] if patch.ndim == 2 else patch.transpose(2, 0, 1)[None]
+        return np.ascontiguousarray(tensor), m
+
+    def predict(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float = 0.0) -> LandmarkResult:
+        """68 landmarks (image pixels) for the face in the crop (center, size, angle_deg)."""
+        tensor, m = self.prepare(image, center, size, angle)
+        landmarks, confidence = self._session.run(self._outputs, {self._input: tensor})
+        landmarks = np.asarray(landmarks, np.float32).reshape(-1, N_POINTS, 2)[0]
+        confidence = np.asarray(confidence, np.float32).reshape(-1)
+        points = from_crop(landmarks.astype(np.float64) * self.info.input_size, m).astype(np.float32)
+        if confidence.size == N_POINTS:            # a model with per-point confidence
+            per_point, face = np.clip(confidence, 0, 1), float(np.clip(confidence.mean(), 0, 1))
+        else:                                      # per face (the contract's (N, 1))
+            face = float(np.clip(confidence[0], 0.0, 1.0))
+            per_point = np.full(N_POINTS, face, np.float32)
+        return LandmarkResult(points, per_point.astype(np.float32), face)

@@ -1,0 +1,72 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from facemocap.server.crop import box_of
+from facemocap.server.detect import CascadeDetector, DetectorOptions, crop_for_box, landmark_box_for
+
+
+def video_frame(shared_data, name, index):
+    cap = cv2.VideoCapture(str(shared_data / "videos" / f"{name}.mp4"))
+    cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+    ok, frame = cap.read()
+    cap.release()
+    assert ok
+    return frame
+
+
+def reference_points(shared_data, name, index):
+    with open(shared_data / "videos" / "dlib-reference" / f"{name}.jsonl") as f:
+        for i, line in enumerate(f):
+            if i == index:
+                return np.array(json.loads(line)["points"], float)
+
+
+def test_no_face_on_a_blank_or_noise_image():
+    det = CascadeDetector()
+    assert det.detect(np.full((480, 640, 3), 127, np.uint8)) == []
+    rng = np.random.default_rng(0)
+    assert det.detect(rng.integers(0, 255, (480, 640), np.uint8)) == []
+
+
+def test_unknown_cascade_is_a_clear_error():
+    with pytest.raises(FileNotFoundError):
+        CascadeDetector(DetectorOptions(cascade="no_such_cascade.xml"))
+
+
+def test_box_to_crop_mapping_is_square_and_scaled():
+    x0, y0, x1, y1 = landmark_box_for((100, 100, 200, 200))
+    assert x1 - x0 == pytest.approx(y1 - y0)
+    center, size, angle = crop_for_box((100, 100, 200, 200), 1.5)
+    assert size == pytest.approx(1.5 * (x1 - x0)) and angle == 0.0
+    assert center == pytest.approx(((x0 + x1) / 2, (y0 + y1) / 2))
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("name, index", [("d3", 30), ("d18", 100), ("WDA_AlexandriaOcasioCortez_000", 50)])
+def test_detects_real_frontal_faces_and_maps_the_box_onto_the_landmarks(shared_data, name, index):
+    frame = video_frame(shared_data, name, index)
+    ref = reference_points(shared_data, name, index)
+    found = CascadeDetector().detect(frame)
+    assert len(found) == 1
+    est = np.array(landmark_box_for(found[0].box))
+    true = np.array(box_of(ref))
+    side = max(true[2] - true[0], true[3] - true[1])
+    # the mapped box should sit within the jitter the model is trained for (7% shift, +-22% scale)
+    assert np.linalg.norm((est[:2] + est[2:]) / 2 - (true[:2] + true[2:]) / 2) < 0.12 * side
+    assert 0.8 < (est[2] - est[0]) / side < 1.25
+
+
+@pytest.mark.shared
+def test_largest_face_first_and_n_faces(shared_data):
+    a = video_frame(shared_data, "d3", 30)                         # 512 x 512
+    b = cv2.resize(video_frame(shared_data, "d18", 100), (256, 256))
+    canvas = np.zeros((512, 800, 3), np.uint8)
+    canvas[:, :512] = a
+    canvas[128:384, 530:786] = b
+    one = CascadeDetector(DetectorOptions(detect_width=400)).detect(canvas)
+    two = CascadeDetector(DetectorOptions(detect_width=400, max_faces=2)).detect(canvas)
+    assert len(one) == 1 and one[0].box[2] <= 512 + 5          # the big face
+    assert len(two) == 2 and two[1].box[0] >= 512              # then the small one

@@ -1,0 +1,47 @@
+"""The still-image path with the PLACEHOLDER model: crops and plumbing, not accuracy."""
+
+import cv2
+import numpy as np
+import pytest
+
+from facemocap.server.crop import box_of
+from facemocap.server.landmarks import LandmarkModel
+from facemocap.server.pipeline import landmarks_for_image
+from facemocap.server.placeholder import write_placeholder_model
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return LandmarkModel.load(write_placeholder_model(tmp_path_factory.mktemp("m") / "p.onnx"))
+
+
+def test_no_face_gives_none(model):
+    r = landmarks_for_image(np.full((240, 320, 3), 100, np.uint8), model=model)
+    assert r.points is None and r.box is None
+
+
+def test_given_box_places_the_points_inside_it(model):
+    image = np.full((300, 400, 3), 100, np.uint8)
+    r = landmarks_for_image(image, box=(100, 50, 220, 190), model=model, refine=0)
+    x0, y0, x1, y1 = box_of(r.points)
+    # the placeholder's mean face fills its crop the way a tight landmark box does: centred, same size
+    assert ((x0 + x1) / 2, (y0 + y1) / 2) == pytest.approx((160, 120), abs=1.0)
+    assert max(x1 - x0, y1 - y0) == pytest.approx(140, rel=0.02)
+    assert r.box == (100.0, 50.0, 220.0, 190.0)
+
+
+def test_bad_box_is_a_clear_error(model):
+    with pytest.raises(ValueError, match="box"):
+        landmarks_for_image(np.zeros((10, 10, 3), np.uint8), box=(5, 5, 2, 8), model=model)
+
+
+@pytest.mark.shared
+def test_detected_face_gets_points_near_it(model, shared_data):
+    cap = cv2.VideoCapture(str(shared_data / "videos" / "d18.mp4"))
+    ok, frame = cap.read()
+    cap.release()
+    r = landmarks_for_image(frame, model=model)
+    assert r.box is not None and r.points.shape == (68, 2)
+    bx0, by0, bx1, by1 = r.box
+    cx, cy = r.points.mean(axis=0)
+    assert bx0 < cx < bx1 and by0 < cy < by1
