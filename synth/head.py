@@ -1,0 +1,469 @@
+"""The parametric head: shape, expression, the 68 landmarks, and surface sampling.
+
+Units: U = the distance between the outer eye corners of the mean face (about 90 mm).
+Head coordinates follow the camera's convention when the face looks at it: x to the image's
+right, y down, z away from the camera (the nose tip has the most negative z). The origin is the
+midpoint of the outer eye corners projected on the head's vertical axis.
+
+The head is a stack of horizontal elliptic sections indexed by an angle ``alpha`` (0 at the crown,
+pi at the bottom of the chin) and a longitude ``theta`` (0 = front, +pi/2 = the image-right side):
+
+    x = W(y) sin(theta),   z = zc(y) - D(y) cos(theta),   then z -= relief(x, y) on the face.
+
+The relief only moves points along z, so on the neutral face the frontal view of the surface
+point at chart coordinates (x, y) is exactly (x, y). The 68 points are defined in that chart with
+300-W proportions (measured on real faces: mouth width / eye-corner distance 0.65, brow peak 0.27
+above the eye corners, brows on their upper edge), put on the 3D surface, and moved by the same
+expression deformation as the skin, so they are exact by construction. Jaw points follow the
+visible silhouette: each is the first point, walking outwards along its own section, where the
+surface turns away from the camera (landmark marching).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+# ---------------------------------------------------------------------------------------------
+# Profiles of the mean head, as knots (y, value). Widths and depths are divided by the section
+# envelope sin(alpha) at build time so that the crown and the chin bottom close smoothly.
+Y_TOP, Y_BOTTOM = -1.45, 1.43
+_Y_MID, _H_HALF = (Y_TOP + Y_BOTTOM) / 2, (Y_BOTTOM - Y_TOP) / 2
+
+# Frontal half-width of the head: below the eyes this is the 300-W jaw outline.
+_WIDTH = [(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
+          (0.025, 0.83), (0.246, 0.82), (0.47, 0.793), (0.689, 0.746), (0.894, 0.658),
+          (1.074, 0.524), (1.227, 0.362), (1.352, 0.20), (1.40, 0.10), (1.43, 0.0)]
+# z of the front (face) and of the back of each section, before the facial relief.
+_FRONT = [(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0.3, -1.03), (0.0, -1.0),
+          (0.4, -1.0), (0.8, -1.0), (1.1, -0.97), (1.3, -0.9), (1.43, -0.72)]
+_BACK = [(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
+         (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.35), (1.43, -0.72)]
+
+# Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16).
+_JAW_Y = np.array([0.025, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385])
+
+HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
+JAW_MAX_ANGLE = np.radians(27.0)
+
+
+def _alpha_of_y(y):
+    return np.arccos(np.clip((_Y_MID - np.asarray(y, dtype=np.float64)) / _H_HALF, -1.0, 1.0))
+
+
+def _envelope(y):
+    return np.sin(_alpha_of_y(y))
+
+
+def smoothstep(e0, e1, x):
+    t = np.clip((x - e0) / (e1 - e0), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _gauss(dx, sx, dy, sy):
+    return np.exp(-((dx / sx) ** 2 + (dy / sy) ** 2))
+
+
+class _Profile:
+    """A smooth function of y from knots: linear interpolation on a fine grid, then Gaussian smoothing."""
+
+    _GRID = np.linspace(Y_TOP, Y_BOTTOM, 1152)
+
+    def __init__(self, knots, smooth=0.06):
+        ky, kv = np.array(knots, dtype=np.float64).T
+        values = np.interp(self._GRID, ky, kv)
+        step = self._GRID[1] - self._GRID[0]
+        half = int(3 * smooth / step)
+        kernel = np.exp(-0.5 * (np.arange(-half, half + 1) * step / smooth) ** 2)
+        padded = np.pad(values, half, mode="edge")
+        self.values = np.convolve(padded, kernel / kernel.sum(), mode="valid")
+
+    def __call__(self, y):
+        return np.interp(y, self._GRID, self.values)
+
+
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Identity:
+    """Face shape and proportions. Every factor is 1 (or 0 for offsets) on the mean face."""
+
+    face_width: float = 1.0
+    face_length: float = 1.0        # stretches everything below the eyes
+    jaw_width: float = 1.0          # lower jaw (gonion to chin)
+    chin_width: float = 1.0
+    forehead: float = 1.0           # crown height
+    head_depth: float = 1.0
+    eye_size: float = 1.0
+    eye_spacing: float = 1.0        # eye centres' distance from the midline
+    eye_tilt: float = 0.0           # outer corner raised (+) in U
+    eye_height: float = 1.0         # lid aperture height
+    nose_length: float = 1.0
+    nose_width: float = 1.0
+    nose_height: float = 1.0        # protrusion
+    mouth_width: float = 1.0
+    mouth_y: float = 0.0            # offset of the mouth line (U, down +)
+    upper_lip: float = 1.0
+    lower_lip: float = 1.0
+    brow_height: float = 0.0        # offset (U, up +)
+    brow_arch: float = 1.0
+    brow_thickness: float = 1.0
+    cheeks: float = 1.0
+    chin_depth: float = 1.0
+    asymmetry: np.ndarray = field(default_factory=lambda: np.zeros((68, 2)))  # small per-point chart offsets
+
+
+@dataclass
+class Expression:
+    """Eyes: 0 closed, 1 relaxed open, up to 1.35 wide. Others 0 = neutral."""
+
+    eye_open_left: float = 1.0      # the eye on the image's left (points 36-41)
+    eye_open_right: float = 1.0     # the eye on the image's right (points 42-47)
+    jaw_open: float = 0.0           # 0..1 (1 = 27 degrees)
+    lip_part: float = 0.0           # 0..1, lips apart without the jaw
+    smile: float = 0.0              # -0.6 (frown, corners down) .. 1 (broad smile)
+    smile_asym: float = 0.0         # -0.5..0.5, one corner more than the other
+    pucker: float = 0.0             # 0..1
+    brow_left: float = 0.0          # -1 lowered .. 1 raised
+    brow_right: float = 0.0
+    brow_frown: float = 0.0         # 0..1, inner brows down and together
+    gaze_yaw: float = 0.0           # degrees, eyeball rotation
+    gaze_pitch: float = 0.0
+
+
+class HeadShape:
+    """The geometry of one identity: section profiles and the chart layout of the features."""
+
+    def __init__(self, ident: Identity):
+        self.ident = ident
+        i = ident
+        fl = i.face_length
+
+        def below(y):  # stretch heights below the eyes by the face length
+            return y * fl if y > 0 else y * i.forehead if y < -0.3 else y
+
+        width = []
+        for y, w in _WIDTH:
+            scale = i.face_width
+            if y > 0.6:
+                t = min(1.0, (y - 0.6) / 0.6)
+                scale *= (1 - t) * i.jaw_width + t * i.chin_width * i.jaw_width
+            width.append((below(y), w * scale))
+        self.y_bottom = Y_BOTTOM * fl
+        self.y_top = Y_TOP * i.forehead
+        # Section envelope uses the identity's own extent.
+        self._mid = (self.y_top + self.y_bottom) / 2
+        self._half = (self.y_bottom - self.y_top) / 2
+        ys = np.array([y for y, _ in width])
+        env = np.maximum(self.envelope(ys), 0.12)
+        self._w = _Profile([(y, w / e) for (y, w), e in zip(width, env)], smooth=0.05)
+        front = [(below(y), z * (i.head_depth if y < 0 else 1.0)) for y, z in _FRONT]
+        back = [(below(y), z * i.head_depth if z > 0 else z) for y, z in _BACK]
+        fy = np.array([y for y, _ in front])
+        by = np.array([y for y, _ in back])
+        yy = np.union1d(fy, by)
+        zf = np.interp(yy, fy, [z for _, z in front])
+        zb = np.interp(yy, by, [z for _, z in back])
+        env = np.maximum(self.envelope(yy), 0.12)
+        self._zc = _Profile(list(zip(yy, (zf + zb) / 2)), smooth=0.06)
+        self._d = _Profile(list(zip(yy, (zb - zf) / 2 / env)), smooth=0.06)
+        self._layout()
+
+    # -- sections ---------------------------------------------------------------------------
+    def alpha_of_y(self, y):
+        return np.arccos(np.clip((self._mid - np.asarray(y, dtype=np.float64)) / self._half, -1.0, 1.0))
+
+    def y_of_alpha(self, alpha):
+        return self._mid - self._half * np.cos(alpha)
+
+    def envelope(self, y):
+        return np.sin(self.alpha_of_y(y))
+
+    def sections(self, y, env=None):
+        """(half-width W, centre zc, half-depth D) of the sections at heights y."""
+        env = self.envelope(y) if env is None else env
+        return self._w(y) * env, self._zc(y), self._d(y) * env
+
+    # -- chart layout (x, y of the neutral frontal face) --------------------------------------
+    def _layout(self):
+        i = self.ident
+        fl = i.face_length
+        self.eye_cx = 0.3575 * i.eye_spacing
+        self.eye_hw = 0.1425 * i.eye_size
+        self.eye_hu = 0.068 * i.eye_size * i.eye_height
+        self.eye_hl = 0.036 * i.eye_size * i.eye_height
+        self.eye_re = 0.16 * i.eye_size
+        self.mouth_y = 0.80 * fl + i.mouth_y
+        self.mouth_xc = 0.327 * i.mouth_width      # outer lip corner
+        self.mouth_xs = 0.80 * self.mouth_xc        # end of the slit (inner corner)
+        self.lip_u = 0.075 * i.upper_lip
+        self.lip_l = 0.11 * i.lower_lip
+        self.nose_len = 0.43 * fl * i.nose_length
+        self.brow_outer = 0.667 * i.eye_spacing ** 0.5 * (0.6 + 0.4 * i.eye_size)
+        self.brow_inner = 0.148 * i.eye_spacing
+        self.brow_y = -i.brow_height
+        # Eyeball centres: just deep enough that the lids wrap them.
+        self.eye_center = {}
+        for s in (-1, 1):
+            cx, cy = s * self.eye_cx, self.eye_chord_y(s, 0.5)
+            z_skin = self._static_z(np.array([cx]), np.array([cy]))[0]
+            self.eye_center[s] = np.array([cx, cy - 0.008, z_skin - 0.045 + self.eye_re])
+
+    def eye_corners(self, s):
+        """(outer, inner) corner chart points of the eye on side s (-1 image-left, +1 image-right)."""
+        i = self.ident
+        outer = np.array([s * (self.eye_cx + self.eye_hw), 0.009 - i.eye_tilt / 2])
+        inner = np.array([s * (self.eye_cx - self.eye_hw), 0.024 + i.eye_tilt / 2])
+        return outer, inner
+
+    def eye_chord_y(self, s, t):
+        outer, inner = self.eye_corners(s)
+        return outer[1] + (inner[1] - outer[1]) * t
+
+    @staticmethod
+    def _lid_bump(t):
+        t = np.clip(t, 0.0, 1.0)
+        return (4.0 * t * (1.0 - t)) ** 0.7
+
+    def lids(self, s, t, openness):
+        """Upper and lower lid margins (chart y) at fraction t from the outer (0) to the inner (1) corner."""
+        b = self._lid_bump(t)
+        chord = self.eye_chord_y(s, t)
+        closed = chord + 0.3 * self.eye_hl * b
+        o = max(float(openness), 0.0)
+        upper = closed - o * (self.eye_hu + 0.3 * self.eye_hl) * b
+        lower = closed + 0.7 * self.eye_hl * b * min(o, 1.0) ** 0.4 * (1 + 0.15 * max(o - 1, 0))
+        return upper, lower
+
+    def eye_x(self, s, t):
+        outer, inner = self.eye_corners(s)
+        return outer[0] + (inner[0] - outer[0]) * t
+
+    def eye_t(self, s, x):
+        outer, inner = self.eye_corners(s)
+        return (x - outer[0]) / (inner[0] - outer[0])
+
+    def brow_upper(self, s, t):
+        """Upper edge of the brow (chart y) at fraction t from the outer (0) to the inner (1) end."""
+        a = 0.093 * self.ident.brow_arch
+        return self.brow_y + (-0.145 + (-0.175 + 0.145) * t) - a * np.sin(np.pi * np.clip(t, 0, 1)) ** 0.5
+
+    def brow_x(self, s, t):
+        return s * (self.brow_outer + (self.brow_inner - self.brow_outer) * t)
+
+    def brow_thickness(self, t):
+        return (0.035 + 0.035 * t) * self.ident.brow_thickness
+
+    def slit_y(self, x):
+        return self.mouth_y - 0.012 * (np.asarray(x) / self.mouth_xs) ** 2
+
+    def lip_outer(self, x):
+        """Outer upper and lower lip contours (chart y) at x (|x| <= mouth_xc)."""
+        u = np.clip(np.abs(x) / self.mouth_xc, 0.0, 1.0)
+        bow = np.interp(u, [0.0, 0.23, 0.59, 0.85, 1.0], [0.84, 1.09, 0.79, 0.42, 0.0])
+        low = np.interp(u, [0.0, 0.24, 0.6, 0.85, 1.0], [1.0, 0.96, 0.72, 0.40, 0.0])
+        base = self.mouth_y - 0.012 * u ** 2
+        return base - self.lip_u * bow, base + self.lip_l * low
+
+    # -- the surface ----------------------------------------------------------------------------
+    def relief(self, x, y):
+        """Facial relief toward the camera (U) at chart points; zero far from the face."""
+        i = self.ident
+        ax = np.abs(x)
+        nl = self.nose_len / 0.43
+        ny = y / nl
+        h = np.interp(ny, [-0.25, -0.05, 0.05, 0.25, 0.40, 0.445, 0.50, 0.56, 0.62],
+                      [0.0, 0.075, 0.09, 0.16, 0.25, 0.26, 0.20, 0.08, 0.0]) * i.nose_height
+        sig = np.interp(ny, [-0.2, 0.1, 0.3, 0.45, 0.55], [0.07, 0.062, 0.068, 0.085, 0.09]) * i.nose_width
+        r = h * np.exp(-(x / sig) ** 2)
+        r += 0.085 * i.nose_height * _gauss(ax - 0.12 * i.nose_width, 0.055 * i.nose_width, ny - 0.50, 0.05)
+        r += 0.05 * np.exp(-((y + 0.17 - self.brow_y * 0.5) / 0.1) ** 2) * np.exp(-(x / 0.6) ** 4)   # brow ridge
+        r -= 0.10 * _gauss(ax - self.eye_cx, 0.17, y - 0.0, 0.13)                                   # sockets
+        r += 0.045 * i.cheeks * _gauss(ax - 0.52, 0.16, y - 0.33 * i.face_length, 0.14)            # cheekbones
+        my = self.mouth_y
+        r += 0.055 * _gauss(x, 0.30 * i.mouth_width, y - (my - 0.06), 0.07) * i.upper_lip
+        r -= 0.012 * _gauss(x, 0.03, y - (my - 0.15), 0.06)                                          # philtrum
+        r += 0.05 * _gauss(x, 0.26 * i.mouth_width, y - (my + 0.08), 0.07) * i.lower_lip
+        r -= 0.02 * _gauss(x, 0.25, y - (my + 0.22), 0.05)                                           # labiomental
+        r += 0.05 * i.chin_depth * _gauss(x, 0.25 * i.chin_width, y - (my + 0.40), 0.12)           # chin
+        return r
+
+    def _static_z(self, x, y):
+        """z of the neutral skin at chart points on the front (no eyeball wrap)."""
+        w, zc, d = self.sections(y)
+        s = np.clip(x / np.maximum(w, 1e-6), -1, 1)
+        return zc - d * np.sqrt(1 - s * s) - self.relief(x, y)
+
+    def eye_wrap(self, x, y, z):
+        """Lids bulge over the eyeballs: the skin is in front of each eyeball by the lid thickness."""
+        for s in (-1, 1):
+            c = self.eye_center[s]
+            re = self.eye_re + 0.012
+            dx, dy = x - c[0], y - c[1]
+            q = re * re - dx * dx - dy * dy
+            sel = q > 0
+            if not np.any(sel):
+                continue
+            zeye = c[2] - np.sqrt(np.maximum(q[sel], 0))
+            a, b = z[sel], zeye
+            k = 0.03
+            hh = np.clip(0.5 + 0.5 * (b - a) / k, 0, 1)
+            z[sel] = b * (1 - hh) + a * hh - k * hh * (1 - hh)    # smooth minimum
+        return z
+
+    def points(self, theta, y, env=None):
+        """Neutral surface points (..., 3) and chart x at section longitude theta, height y."""
+        w, zc, d = self.sections(y, env)
+        st, ct = np.sin(theta), np.cos(theta)
+        x = w * st
+        z = zc - d * ct
+        front = smoothstep(0.25, 0.6, ct)
+        sel = front > 0
+        if np.any(sel):
+            z[sel] -= self.relief(x[sel], y[sel]) * front[sel]
+            z[sel] = self.eye_wrap(x[sel], y[sel], z[sel])
+        return np.stack([x, y, z], axis=-1), x
+
+    def theta_of_x(self, x, y):
+        w, _, _ = self.sections(y)
+        return np.arcsin(np.clip(x / np.maximum(w, 1e-6), -1, 1))
+
+    # -- expressions ------------------------------------------------------------------------------
+    def jaw_weight(self, x, y):
+        """1 on the jaw side of the mouth slit and its extension toward the ears, 0 above; a hard step
+        along the slit (so the lips part) and a smooth transition beyond the mouth corners."""
+        ax = np.abs(x)
+        xs = self.mouth_xs
+        line = np.where(ax <= xs, self.slit_y(np.minimum(ax, xs)),
+                        self.slit_y(xs) - 0.9 * (ax - xs))
+        band = np.maximum(ax - xs, 0) * 0.6 + 1e-4
+        line = np.maximum(line, HINGE[1] + 0.1)
+        return smoothstep(-1.0, 1.0, (y - line) / band)
+
+    def deform(self, p, x, y, e: Expression, w_jaw=None):
+        """Apply the expression to surface points p (..., 3) with chart coordinates (x, y)."""
+        out = p.copy()
+        ax = np.abs(x)
+        side = np.where(x >= 0, 1.0, -1.0)
+        my = self.mouth_y
+        mouth = (ax < 0.9) & (y > my - 0.45) & (y < my + 0.5)
+        if np.any(mouth) and (e.smile or e.pucker or e.lip_part):
+            xm, ym, sm_side = x[mouth], y[mouth], side[mouth]
+            d = np.zeros(xm.shape + (3,))
+            sm = e.smile * (1 + e.smile_asym * sm_side)
+            g = _gauss(np.abs(xm) - self.mouth_xc, 0.2, ym - my, 0.18)
+            grow = np.where(sm > 0, 0.07, 0.02)
+            d[..., 0] += sm_side * grow * sm * g
+            d[..., 1] += -0.08 * sm * g
+            d[..., 2] += 0.04 * sm * g
+            gc = _gauss(np.abs(xm) - 0.42, 0.18, ym - 0.42 * self.ident.face_length, 0.18) * np.maximum(sm, 0)
+            d[..., 1] -= 0.03 * gc
+            d[..., 2] -= 0.03 * gc
+            gm = _gauss(xm, 0.35, ym - my, 0.2)
+            d[..., 0] -= 0.35 * e.pucker * xm * gm
+            d[..., 2] -= 0.07 * e.pucker * gm
+            if e.lip_part:
+                wj = self.jaw_weight(xm, ym)
+                gl = _gauss(xm, 0.28, ym - my, 0.12)
+                d[..., 1] += e.lip_part * gl * (0.045 * wj - 0.025 * (1 - wj))
+            out[mouth] += d
+        brows = (y < 0.05) & (y > -0.6) & (ax < 0.95)
+        if np.any(brows) and (e.brow_left or e.brow_right or e.brow_frown):
+            xb, yb, sb = x[brows], y[brows], side[brows]
+            above = smoothstep(-0.02, -0.12, yb)
+            b = np.where(sb < 0, e.brow_left, e.brow_right)
+            g = _gauss(np.abs(xb) - 0.40, 0.32, yb + 0.22, 0.2) * above
+            out[brows, 1] += -0.075 * b * g
+            gf = _gauss(np.abs(xb) - 0.17, 0.13, yb + 0.2, 0.13) * above * e.brow_frown
+            out[brows, 0] += -sb * 0.035 * gf
+            out[brows, 1] += 0.04 * gf
+        if e.jaw_open > 0:
+            w = self.jaw_weight(x, y) if w_jaw is None else w_jaw
+            sel = w > 0
+            a = w[sel] * e.jaw_open * JAW_MAX_ANGLE
+            out[sel] = rotate_jaw(out[sel], a)
+        return out
+
+
+def rotate_jaw(p, angle):
+    """Rotate points about the jaw hinge (opening moves the chin down and back)."""
+    ca, sa = np.cos(angle), np.sin(angle)
+    dy, dz = p[..., 1] - HINGE[1], p[..., 2] - HINGE[2]
+    out = p.copy()
+    out[..., 1] = HINGE[1] + dy * ca - dz * sa
+    out[..., 2] = HINGE[2] + dy * sa + dz * ca
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The 68 points (everything but the jaw) as chart points. Inner-lip points carry the side of the
+# slit they sit on (so the jaw opening moves the lower ones only).
+_EPS = 1e-4
+
+
+def chart_points(head: HeadShape, e: Expression) -> tuple[np.ndarray, np.ndarray]:
+    """(68, 2) chart coordinates of points 17..67 (jaw rows are filled later) and a jaw-weight
+    override per point (nan = compute from the chart)."""
+    pts = np.zeros((68, 2))
+    wj = np.full(68, np.nan)
+    # Brows: 17-21 image-left (outer -> inner), 22-26 image-right (inner -> outer).
+    tb = np.linspace(0.0, 1.0, 5)
+    for k, t in enumerate(tb):
+        pts[17 + k] = head.brow_x(-1, t), head.brow_upper(-1, t)
+        pts[26 - k] = head.brow_x(1, t), head.brow_upper(1, t)
+    # Nose bridge 27-30 and base 31-35.
+    nl = head.nose_len
+    for k in range(4):
+        pts[27 + k] = 0.0, -0.01 + (nl + 0.01) * k / 3
+    nw, ns = head.ident.nose_width, nl / 0.43
+    base = [(-0.16, 0.525), (-0.08, 0.555), (0.0, 0.58), (0.08, 0.555), (0.16, 0.525)]
+    for k, (bx, by) in enumerate(base):
+        pts[31 + k] = bx * nw, by * ns
+    # Eyes.
+    def eye(s, openness, idx_outer, idx_up, idx_inner, idx_low):
+        outer, inner = head.eye_corners(s)
+        pts[idx_outer], pts[idx_inner] = outer, inner
+        for t, iu, il in zip((1 / 3, 2 / 3), idx_up, idx_low):
+            up, lo = head.lids(s, t, openness)
+            pts[iu] = head.eye_x(s, t), up
+            pts[il] = head.eye_x(s, t), lo
+    eye(-1, e.eye_open_left, 36, (37, 38), 39, (41, 40))
+    eye(1, e.eye_open_right, 45, (44, 43), 42, (46, 47))
+    # Mouth, outer 48-59 clockwise from the image-left corner, inner 60-67.
+    xc, xs = head.mouth_xc, head.mouth_xs
+    for idx, fx in zip(range(48, 55), (-1.0, -0.59, -0.23, 0.0, 0.23, 0.59, 1.0)):
+        x = fx * xc
+        up, lo = head.lip_outer(x)
+        pts[idx] = x, (up if abs(fx) < 1 else head.slit_y(np.sign(fx) * xs) - 0.005)
+    for idx, fx in zip(range(55, 60), (0.6, 0.24, 0.0, -0.24, -0.6)):
+        x = fx * xc
+        pts[idx] = x, head.lip_outer(x)[1]
+    pts[60] = -xs, head.slit_y(xs)
+    pts[64] = xs, head.slit_y(xs)
+    for idx, fx in zip((61, 62, 63), (-0.23, 0.0, 0.23)):
+        pts[idx] = fx * xc, head.slit_y(fx * xc) - _EPS
+        wj[idx] = 0.0
+    for idx, fx in zip((65, 66, 67), (0.23, 0.0, -0.23)):
+        pts[idx] = fx * xc, head.slit_y(fx * xc) + _EPS
+        wj[idx] = 1.0
+    pts[17:] += head.ident.asymmetry[17:]
+    return pts, wj
+
+
+def jaw_candidates(head: HeadShape, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """For each of the 17 jaw points, n candidate (theta, y) on its section, ordered from the face
+    inward position outwards to the anatomical outline (theta = +-90 degrees)."""
+    ys = np.concatenate([_JAW_Y, _JAW_Y[:-1][::-1]]) * head.ident.face_length
+    ys[8] = min(ys[8], head.y_bottom - 0.03)
+    sides = np.array([-1] * 8 + [0] + [1] * 8)
+    s = np.linspace(0.0, 1.0, n)
+    theta = np.zeros((17, n))
+    yy = np.repeat(ys[:, None], n, axis=1)
+    for k in range(17):
+        if sides[k] == 0:
+            # Chin: down the midline, then under the jaw.
+            yy[k] = np.linspace(ys[k] - 0.12, head.y_bottom, n)
+            theta[k] = 0.0
+        else:
+            theta[k] = sides[k] * (np.radians(12) + s * (np.pi / 2 - np.radians(12)))
+    return theta, yy

@@ -1,0 +1,395 @@
+"""Surface samples of every part of the head: skin/hair (with its painted texture), eyeballs, mouth
+interior, ears, neck and torso. Each part returns `raster.Samples` in head coordinates."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .head import HINGE, JAW_MAX_ANGLE, Expression, HeadShape, rotate_jaw, smoothstep
+from .raster import Samples
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+
+
+def _grid_normals(p):
+    """Outward normals of a (rows, cols, 3) grid with rows going down (y) and cols going right (theta)."""
+    dr = np.gradient(p, axis=0)
+    dc = np.gradient(p, axis=1)
+    return _unit(np.cross(dr, dc))
+
+
+def _noise(rng, shape, cells, smooth=True):
+    """Smooth value noise in [-1, 1] at roughly `cells` features across the larger side."""
+    h, w = shape
+    gh = max(2, int(round(cells * h / max(h, w))) + 1)
+    gw = max(2, int(round(cells * w / max(h, w))) + 1)
+    g = rng.uniform(-1, 1, (gh, gw)).astype(np.float32)
+    return cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC if smooth else cv2.INTER_LINEAR)
+
+
+def _blend(tex, sel, color, amount):
+    """tex[sel] = lerp(tex[sel], color, amount) where amount is an array over sel."""
+    a = np.clip(amount, 0, 1)[..., None]
+    tex[sel] = tex[sel] * (1 - a) + np.asarray(color, np.float32) * a
+
+
+def hairline(look, theta_deg):
+    """Chart y of the hairline at longitude theta (degrees)."""
+    yf, rec = look.hairline, look.hair_recess
+    at = np.abs(theta_deg)
+    return np.interp(at, [0, 25, 45, 65, 80, 92, 100, 115, 135, 180],
+                     [yf, yf - 0.02, yf - rec, yf - rec + 0.12, -0.05, 0.28 * look.sideburns, -0.02, -0.08,
+                      0.55, 0.78])
+
+
+def _upsample(a, shape):
+    """Bilinear resize of a (rows, cols[, c]) float32 grid to `shape` (rows, cols)."""
+    return cv2.resize(np.ascontiguousarray(a, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: float, rng,
+                 cam_pos: np.ndarray) -> tuple[Samples, dict]:
+    """Skin and hair of the head as an (alpha, theta) grid around the visible longitude theta_c.
+
+    Geometry, expression and texture are computed on a grid twice as coarse as the splat needs and
+    upsampled bilinearly (the surface is smooth there); only the sharp things (the lip slit, the
+    eye apertures, back faces) are decided at the fine resolution."""
+    half_range = np.radians(112)
+    coarse = 2.0 * spacing
+    n_theta = int(np.ceil(2 * half_range * 1.12 / coarse))
+    n_alpha = int(np.ceil(np.pi * head._half * 1.05 / coarse))
+    alpha = np.linspace(0.0, np.pi, n_alpha)
+    theta = theta_c + np.linspace(-half_range, half_range, n_theta)
+    y_rows = head.y_of_alpha(alpha)
+    env = np.sin(alpha)
+    w, zc, d = head.sections(y_rows, env)
+    st, ct = np.sin(theta)[None, :], np.cos(theta)[None, :]
+    x = w[:, None] * st
+    y = np.broadcast_to(y_rows[:, None], x.shape).copy()
+    z = zc[:, None] - d[:, None] * ct
+    # Facial relief and lids on the front block only.
+    rows = np.flatnonzero((y_rows > -0.9) & (y_rows < head.y_bottom + 0.01))
+    cols = np.flatnonzero(ct[0] > 0.25)
+    if len(rows) and len(cols):
+        blk = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+        xb, yb = x[blk], y[blk]
+        front = smoothstep(0.25, 0.6, np.broadcast_to(ct, x.shape)[blk])
+        zb = z[blk] - head.relief(xb, yb) * front
+        sel = (np.abs(np.abs(xb) - head.eye_cx) < 0.2) & (np.abs(yb) < 0.2)
+        zb[sel] = head.eye_wrap(xb[sel], yb[sel], zb[sel])
+        z[blk] = zb
+    p = np.stack([x, y, z], axis=-1)
+    wj = head.jaw_weight(x, y)
+    p = head.deform(p, x, y, e, wj)
+    # Hair volume over the scalp.
+    theta_deg = np.degrees(np.arctan2(np.sin(theta), np.cos(theta)))
+    hl = hairline(look, theta_deg)[None, :]
+    hair = smoothstep(hl + 0.03, hl - 0.05, y)
+    if look.hair_style == "bald":
+        hair = hair * (np.abs(theta_deg) > 75)[None, :] * smoothstep(-0.9, -0.5, y)
+    if look.hair_volume > 0:
+        thick = look.hair_volume * np.sqrt(hair) * (1 - 0.5 * smoothstep(0.2, 0.9, y))
+        radial = np.stack([p[..., 0], -0.35 * smoothstep(0.0, -1.2, y), p[..., 2] - zc[:, None]], axis=-1)
+        p = p + thick[..., None] * _unit(radial)
+    normals = _grid_normals(p)
+    albedo, gloss = paint_head(head, e, look, x, y, theta_deg, hair, rng)
+
+    # Up to the splat resolution.
+    fine = (2 * n_alpha, 2 * n_theta)
+    pf = _upsample(p, fine).reshape(-1, 3)
+    nf = _upsample(normals, fine).reshape(-1, 3)
+    af = _upsample(albedo, fine).reshape(-1, 3)
+    scal = _upsample(np.stack([x, wj, gloss, np.zeros_like(x)], -1), fine)
+    xf, wf, gf = scal[..., 0], scal[..., 1], scal[..., 2]
+    src = (np.arange(fine[0]) + 0.5) / 2 - 0.5
+    yr = np.interp(src, np.arange(n_alpha), y_rows).astype(np.float32)
+    yf = np.broadcast_to(yr[:, None], xf.shape)
+    keep = np.ones(xf.shape, bool)
+    # Rows near the crown are shorter: thin their columns so the density stays even.
+    env_f = np.interp(src, np.arange(n_alpha), env)
+    k = np.clip(np.floor(0.9 / np.maximum(env_f, 1e-3)), 1, 16).astype(np.int32)
+    keep &= (np.arange(fine[1])[None, :] % k[:, None]) == 0
+    # Lip slit: samples interpolated across the opening belong to neither lip.
+    if e.jaw_open > 0 or e.lip_part > 0:
+        r = np.flatnonzero(np.abs(yr - head.mouth_y) < 0.08)
+        if len(r):
+            b = np.s_[r[0]:r[-1] + 1]
+            keep[b] &= ~((np.abs(xf[b]) < head.mouth_xs) & (wf[b] > 0.02) & (wf[b] < 0.98))
+    # Eye apertures: no skin between the lids.
+    r = np.flatnonzero(np.abs(yr) < 0.2)
+    if len(r):
+        b = np.s_[r[0]:r[-1] + 1]
+        xb, yb, kb = xf[b], yf[b], keep[b]
+        for s, openness in ((-1, e.eye_open_left), (1, e.eye_open_right)):
+            t = head.eye_t(s, xb)
+            inside = (t > 0) & (t < 1)
+            if np.any(inside):
+                up, lo = head.lids(s, t[inside], openness)
+                yi = yb[inside]
+                kb[inside] &= ~((yi > up) & (yi < lo))
+        keep[b] = kb
+    keep = keep.ravel()
+    keep &= np.einsum("ij,ij->i", nf, cam_pos.astype(np.float32) - pf) > 0    # back faces
+    info = {"hair": hair}
+    return Samples(pf[keep], nf[keep], af[keep], gf.ravel()[keep]), info
+
+
+def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng):
+    """Albedo (BGR 0..1) and gloss of the head grid, painted in chart coordinates."""
+    shape = x.shape
+    skin = np.asarray(look.skin, np.float32)
+    tex = np.empty(shape + (3,), np.float32)
+    tex[:] = skin
+    # Low-frequency blotches and fine pores.
+    low = _noise(rng, shape, 10) * 0.06 * look.skin_detail
+    fine = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), 0.8) * 0.05 * look.skin_detail
+    tex *= (1 + low + fine)[..., None]
+    if look.freckles > 0:
+        spots = (rng.random(shape) < 0.004 * look.freckles).astype(np.float32)
+        spots = cv2.GaussianBlur(spots, (0, 0), 1.0) * 3
+        face = np.exp(-((x / 0.5) ** 2 + ((y - 0.35) / 0.35) ** 2))
+        tex *= (1 - 0.35 * np.clip(spots * face, 0, 1))[..., None]
+    ax = np.abs(x)
+    front = np.abs(theta_deg)[None, :] < 80
+    red = np.array([0.80, 0.82, 1.0], np.float32)       # BGR multiplier toward red
+    flush = look.flush * (np.exp(-(((ax - 0.45) / 0.17) ** 2 + ((y - 0.45) / 0.15) ** 2))
+                          + 0.7 * np.exp(-((x / 0.08) ** 2 + ((y - 0.42) / 0.12) ** 2))) * front
+    tex *= (1 + flush[..., None] * (red - 1))
+    # Darker skin around the eyes and in the sockets (makeup or shadow).
+    around = np.exp(-(((ax - head.eye_cx) / 0.16) ** 2 + ((y + 0.02) / 0.09) ** 2)) * front
+    tex *= (1 - look.eye_shadow * around)[..., None]
+    # Lips.
+    m = (ax < head.mouth_xc * 1.1) & (y > head.mouth_y - 0.15) & (y < head.mouth_y + 0.2) & front
+    if np.any(m):
+        xm, ym = x[m], y[m]
+        up, lo = head.lip_outer(np.clip(xm, -head.mouth_xc, head.mouth_xc))
+        edge = 0.012
+        inside = np.minimum(ym - up, lo - ym) / edge
+        inside = np.minimum(inside, (head.mouth_xc - np.abs(xm)) / edge)
+        amt = np.clip(0.5 + 0.5 * inside, 0, 1) * look.lip_strength
+        _blend(tex, m, look.lip_color, amt)
+        # The slit itself is a little darker (shadow between the lips).
+        slit = np.exp(-((ym - head.slit_y(np.clip(xm, -head.mouth_xs, head.mouth_xs))) / 0.008) ** 2) * (np.abs(xm) < head.mouth_xs * 1.05)
+        tex[m] *= (1 - 0.45 * slit)[..., None]
+    # Brows on their upper edge.
+    for s in (-1, 1):
+        lo_x, hi_x = sorted((head.brow_x(s, 0.0), head.brow_x(s, 1.0)))
+        b = (x > lo_x - 0.05) & (x < hi_x + 0.05) & (y > -0.55) & (y < 0.0)
+        if not np.any(b):
+            continue
+        xb, yb = x[b], y[b]
+        t = (xb - head.brow_x(s, 0.0)) / (head.brow_x(s, 1.0) - head.brow_x(s, 0.0))
+        top = head.brow_upper(s, t)
+        thick = head.brow_thickness(np.clip(t, 0, 1))
+        edge = 0.01
+        inside = np.minimum((yb - top) / edge, (top + thick - yb) / (2 * edge))
+        inside = np.minimum(inside, np.minimum(t, 1 - t) * 0.5 / edge)
+        strands = 0.75 + 0.25 * np.sin(xb * 260 + yb * 90 * s)
+        amt = np.clip(0.5 + 0.5 * inside, 0, 1) * look.brow_density * strands
+        _blend(tex, b, look.brow_color, amt)
+    # Lash lines and lid creases (follow the lids' current opening).
+    for s, openness in ((-1, e.eye_open_left), (1, e.eye_open_right)):
+        t = head.eye_t(s, x)
+        near = (t > -0.05) & (t < 1.05) & (np.abs(y) < 0.25)
+        if not np.any(near):
+            continue
+        tn = np.clip(t[near], 0, 1)
+        up, lo = head.lids(s, tn, openness)
+        yn = y[near]
+        lash = np.exp(-((yn - (up - 0.006)) / (0.007 + 0.004 * look.lashes)) ** 2) * (0.5 + 0.45 * look.lashes)
+        lower = np.exp(-((yn - (lo + 0.004)) / 0.005) ** 2) * 0.25
+        crease_y = up - (0.035 + 0.04 * min(openness, 1.2)) * head._lid_bump(tn) - 0.01
+        crease = np.exp(-((yn - crease_y) / 0.01) ** 2) * 0.18
+        dark = np.clip(lash + lower + crease, 0, 0.9)
+        tex[near] *= (1 - dark)[..., None]
+    # Facial hair.
+    if look.facial_hair != "none":
+        fh = np.zeros(shape, np.float32)
+        jawline = smoothstep(0.35, 0.65, y) * (ax < 0.95)
+        if look.facial_hair in ("stubble", "beard"):
+            cheeks = smoothstep(0.2, 0.55, y) * smoothstep(0.05, 0.25, np.abs(ax - 0.0) + (y - 0.3))
+            fh = np.maximum(fh, jawline * cheeks)
+        if look.facial_hair in ("moustache", "beard"):
+            must = np.exp(-((x / 0.3) ** 2 + ((y - (head.mouth_y - 0.13)) / 0.05) ** 2))
+            fh = np.maximum(fh, must)
+        if look.facial_hair == "goatee":
+            fh = np.maximum(fh, np.exp(-((x / 0.2) ** 2 + ((y - (head.mouth_y + 0.35)) / 0.15) ** 2)))
+        # No hair on the lips.
+        up, lo = head.lip_outer(np.clip(x, -head.mouth_xc, head.mouth_xc))
+        on_lip = (y > up - 0.01) & (y < lo + 0.01) & (ax < head.mouth_xc)
+        fh[on_lip] = 0
+        fh *= front
+        grain = np.clip(0.6 + 0.6 * rng.standard_normal(shape).astype(np.float32), 0, 1)
+        amount = fh * grain * (0.45 if look.facial_hair == "stubble" else 0.9)
+        sel = amount > 0.01
+        _blend(tex, sel, look.hair_color, amount[sel])
+    # Scalp hair with strands running down the head.
+    gloss = np.full(shape, 0.5, np.float32)
+    sel = hair > 0.01
+    if np.any(sel):
+        strands = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), sigmaX=0.6, sigmaY=4.0)
+        strands = strands / (strands.std() + 1e-6)
+        hc = np.asarray(look.hair_color, np.float32)
+        hair_tex = hc[None, None] * (1 + 0.25 * strands[..., None] + 0.15 * _noise(rng, shape, 6)[..., None])
+        a = hair[..., None]
+        tex = tex * (1 - a) + hair_tex * a
+        gloss = gloss * (1 - hair) + 0.9 * hair
+    return np.clip(tex, 0, 1.5), gloss
+
+
+def eye_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Samples]:
+    """Eyeballs (sclera, iris, pupil) and the dark socket behind each aperture."""
+    out = []
+    re = head.eye_re
+    n_phi = max(8, int(np.ceil(np.radians(75) * re / spacing)))
+    n_psi = max(16, int(np.ceil(2 * np.pi * re / spacing)))
+    phi = np.linspace(0, np.radians(75), n_phi)[:, None]
+    psi = np.linspace(0, 2 * np.pi, n_psi, endpoint=False)[None, :]
+    dirs = np.stack(np.broadcast_arrays(np.sin(phi) * np.cos(psi), np.sin(phi) * np.sin(psi), -np.cos(phi)), -1).reshape(-1, 3)
+    gy, gp = np.radians(e.gaze_yaw), np.radians(e.gaze_pitch)
+    gaze = np.array([np.sin(gy) * np.cos(gp), -np.sin(gp), -np.cos(gy) * np.cos(gp)])
+    iris_r, pupil_r = np.radians(24) * look.iris_size, np.radians(24) * look.iris_size * look.pupil
+    for s, openness in ((-1, e.eye_open_left), (1, e.eye_open_right)):
+        if openness <= 0.02:
+            continue
+        c = head.eye_center[s]
+        p = c + re * dirs
+        ang = np.arccos(np.clip(dirs @ gaze, -1, 1))
+        sclera = np.array([0.86, 0.88, 0.93], np.float32) * look.sclera
+        col = np.tile(sclera, (len(p), 1))
+        # Pinker toward the corners.
+        col *= (1 - 0.12 * np.clip(np.abs(dirs[:, 0]) * 2, 0, 1))[:, None] * np.array([1.0, 1.0, 1.05], np.float32)
+        iris = ang < iris_r
+        ring = np.clip((ang - 0.75 * iris_r) / (0.25 * iris_r), 0, 1)
+        fib = 0.85 + 0.15 * np.sin(np.arctan2(dirs[:, 1], dirs[:, 0]) * 37.0)
+        icol = np.asarray(look.iris_color, np.float32)[None] * (fib * (1 - 0.5 * ring))[:, None]
+        col[iris] = icol[iris]
+        col[ang < pupil_r] = 0.03
+        # Shadow of the upper lid on the eyeball.
+        t = head.eye_t(s, p[:, 0])
+        up, _ = head.lids(s, np.clip(t, 0, 1), openness)
+        col *= (0.55 + 0.45 * smoothstep(0.0, 0.05, p[:, 1] - up))[:, None]
+        gloss = np.full(len(p), 1.6, np.float32)
+        out.append(Samples(p.astype(np.float32), dirs.astype(np.float32), col, gloss))
+        # Socket backing, so that no ray through the aperture reaches the inside of the head.
+        n = max(4, int(np.ceil(0.36 / spacing)))
+        bx, by = np.meshgrid(np.linspace(-0.2, 0.2, n), np.linspace(-0.13, 0.13, max(3, n * 2 // 3)))
+        bp = np.stack([c[0] + bx.ravel(), c[1] + by.ravel(), np.full(bx.size, c[2])], -1)
+        out.append(Samples(bp, np.tile([0, 0, -1.0], (len(bp), 1)),
+                           np.tile(np.asarray(look.skin, np.float32) * 0.35 * np.array([0.8, 0.8, 1.1]), (len(bp), 1)),
+                           np.zeros(len(bp))))
+    return out
+
+
+def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Samples]:
+    """Back wall, teeth (the lower row and the tongue move with the jaw)."""
+    if e.jaw_open <= 0.01 and e.lip_part <= 0.01:
+        return []
+    my = head.mouth_y
+    zs = float(head._static_z(np.array([0.0]), np.array([my]))[0])
+    out = []
+    # Back wall: dark red, darker further down (in shadow); its lower part follows the jaw so that it
+    # stays inside the head.
+    angle = e.jaw_open * JAW_MAX_ANGLE
+    n = max(4, int(np.ceil(0.7 / spacing)))
+    wx, wy = np.meshgrid(np.linspace(-0.26, 0.26, n), np.linspace(my - 0.2, my + 0.42, n))
+    wp = np.stack([wx.ravel(), wy.ravel(), np.full(wx.size, zs + 0.30)], -1)
+    shade = 0.55 * (1 - 0.6 * smoothstep(my - 0.1, my + 0.4, wp[:, 1]))
+    wp = rotate_jaw(wp, angle * smoothstep(my - 0.02, my + 0.3, wp[:, 1]))
+    wc = np.asarray(look.mouth_color, np.float32)[None] * shade[:, None]
+    out.append(Samples(wp, np.tile([0, 0, -1.0], (len(wp), 1)), wc, np.zeros(len(wp))))
+    mw = head.mouth_xc / 0.327
+    for upper in (True, False):
+        r = (0.23 if upper else 0.21) * mw
+        n_phi = max(8, int(np.ceil(np.radians(130) * r / spacing)))
+        phi = np.linspace(-np.radians(65), np.radians(65), n_phi)
+        top, bottom = ((my - 0.08, my + 0.02 * look.teeth_show) if upper else (my - 0.03 * look.teeth_show, my + 0.08))
+        ys = np.linspace(top, bottom, max(3, int(np.ceil((bottom - top) / spacing))))
+        P, Y = np.meshgrid(phi, ys)
+        tp = np.stack([r * np.sin(P), Y, zs + 0.05 + r * (1 - np.cos(P))], -1).reshape(-1, 3)
+        tn = np.stack([np.sin(P), np.zeros_like(P), -np.cos(P)], -1).reshape(-1, 3)
+        arc = (r * P).ravel()
+        seam = np.abs(((arc / 0.085) + 0.5) % 1.0 - 0.5) < 0.06
+        tc = np.tile(np.asarray(look.teeth_color, np.float32), (len(tp), 1))
+        tc[seam] *= 0.55
+        gum = (Y.ravel() < my - 0.045) if upper else (Y.ravel() > my + 0.05)
+        tc[gum] = np.asarray(look.lip_color, np.float32) * 0.9
+        if not upper:
+            tp = rotate_jaw(tp, angle)
+            tn = rotate_jaw(tn + HINGE, angle) - HINGE
+        out.append(Samples(tp, tn, tc, np.full(len(tp), 0.8)))
+    # Tongue: the top of an ellipsoid resting in the lower jaw.
+    n = max(6, int(np.ceil(0.4 / spacing)))
+    u, v = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, n), np.linspace(0, np.pi / 2, n // 2 + 2))
+    d = np.stack([np.sin(u) * np.cos(v), -np.sin(v), -np.cos(u) * np.cos(v)], -1).reshape(-1, 3)
+    radii = np.array([0.19 * mw, 0.07, 0.22])
+    tp = np.array([0.0, my + 0.15, zs + 0.24]) + d * radii
+    tn = _unit(d / radii)
+    tp = rotate_jaw(tp, angle)
+    tn = rotate_jaw(tn + HINGE, angle) - HINGE
+    tc = np.tile(np.asarray(look.lip_color, np.float32) * np.array([0.85, 0.85, 1.05]) * 0.8, (len(tp), 1))
+    out.append(Samples(tp, tn, tc, np.full(len(tp), 0.6)))
+    return out
+
+
+def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
+    out = []
+    fl = head.ident.face_length
+    yc = 0.30 * fl
+    w, zc, _ = head.sections(np.array([yc]))
+    radii = np.array([0.07, 0.32 * fl ** 0.5, 0.19])
+    spacing = spacing * 1.4                       # a small detail: a coarser grid is enough
+    n_u = max(12, int(np.ceil(2 * np.pi * radii[1] / spacing)))
+    n_v = max(4, int(np.ceil(np.pi / 2 * radii[2] / spacing)))
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n_u, endpoint=False), np.linspace(0.0, np.pi / 2, n_v))
+    for s in (-1, 1):
+        # Points of an ellipsoid: x along the head's side (thin), y up/down (long), z front/back.
+        d = np.stack([s * np.sin(v), np.cos(u) * np.cos(v), np.sin(u) * np.cos(v)], -1).reshape(-1, 3)
+        c = np.array([s * (w[0] + 0.03), yc, zc[0] + 0.14])
+        p = c + d * radii
+        n = _unit(d / radii)
+        # Tilt the ear backward a little.
+        tilt = np.radians(12)
+        rot = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+        p = c + (p - c) @ rot.T
+        n = n @ rot.T
+        col = np.tile(np.asarray(look.skin, np.float32) * np.array([0.93, 0.93, 1.03]), (len(p), 1))
+        outer = d[:, 0] * s > 0.3
+        concha = outer & (np.hypot(d[:, 1], d[:, 2]) < 0.55)
+        col[concha] *= 0.6
+        out.append(Samples(p, n, col, np.full(len(p), 0.4)))
+    return out
+
+
+def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray) -> list[Samples]:
+    """Neck and shoulders (front half), down to y_max (head coordinates)."""
+    out = []
+    y0 = 0.55
+    y1 = min(y_max, 5.0)
+    if y1 <= y0:
+        return out
+    nw = look.neck_width
+    n_phi = max(12, int(np.ceil(np.radians(220) * 0.55 * nw / spacing)))
+    n_y = max(4, int(np.ceil((min(y1, 2.6) - y0) / spacing)))
+    phi = np.linspace(-np.radians(110), np.radians(110), n_phi)[None, :]
+    ys = np.linspace(y0, min(y1, 2.6), n_y)[:, None]
+    # Neck: an elliptic cylinder widening into the shoulders below y = 1.9.
+    spread = smoothstep(1.9, 2.7, ys)
+    hw = 0.5 * nw + 1.7 * spread
+    hd = 0.47 + 0.15 * spread
+    cz = 0.33 + 0.1 * spread
+    p = np.stack(np.broadcast_arrays(hw * np.sin(phi), ys - 0.3 * spread * np.abs(np.sin(phi)) ** 4, cz - hd * np.cos(phi)), -1)
+    n = _grid_normals(p)
+    skin = np.asarray(look.skin, np.float32) * 0.95
+    shirt = np.asarray(look.shirt_color, np.float32)
+    collar = smoothstep(1.55, 1.62, ys + 0.25 * np.cos(phi) ** 2)
+    col = skin[None, None] * (1 - collar[..., None]) + shirt[None, None] * collar[..., None]
+    col = col * (0.75 + 0.25 * smoothstep(0.6, 1.3, ys))[..., None]          # under-jaw shadow
+    col = np.broadcast_to(col, p.shape)
+    p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
+    keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
+    out.append(Samples(p[keep], n[keep], col[keep], np.full(int(keep.sum()), 0.2)))
+    return out

@@ -1,0 +1,162 @@
+"""Point-splat z-buffer rasteriser and shading, all vectorised numpy.
+
+Every surface is sampled densely enough (under a pixel apart after projection) that drawing each
+sample into its nearest pixel covers the surface; a z-buffer keeps the nearest sample per pixel.
+This was measured faster than filling triangles with cv2 one call at a time (the Python loop over
+thousands of triangles dominates) and it gives per-pixel normals and texture without any mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class Samples:
+    """Surface samples of one part, in head coordinates."""
+
+    points: np.ndarray     # (N, 3) float32
+    normals: np.ndarray    # (N, 3) float32, unit, outward
+    albedo: np.ndarray     # (N, 3) float32 BGR 0..1
+    gloss: np.ndarray      # (N,) float32 specular strength
+
+    @staticmethod
+    def concat(parts: list["Samples"]) -> "Samples":
+        parts = [p for p in parts if p is not None and len(p.points)]
+        return Samples(*(np.concatenate([getattr(p, f) for p in parts]).astype(np.float32)
+                         for f in ("points", "normals", "albedo", "gloss")))
+
+
+@dataclass
+class Camera:
+    """Pinhole camera: camera coords = R (p - pivot) + (0, 0, distance); pixel = scale * xy / z + offset."""
+
+    rotation: np.ndarray
+    pivot: np.ndarray
+    distance: float
+    scale: float = 1.0
+    offset: tuple[float, float] = (0.0, 0.0)
+
+    def to_camera(self, p: np.ndarray) -> np.ndarray:
+        dt = p.dtype if p.dtype == np.float32 else np.float64
+        r = self.rotation.astype(dt)
+        return p @ r.T + (np.array([0.0, 0.0, self.distance]) - self.rotation @ self.pivot).astype(dt)
+
+    def project(self, p: np.ndarray) -> np.ndarray:
+        c = self.to_camera(p)
+        return self.scale * c[..., :2] / c[..., 2:3] + np.asarray(self.offset)
+
+    @property
+    def position(self) -> np.ndarray:
+        """The camera centre in head coordinates."""
+        return self.pivot - self.rotation.T @ np.array([0.0, 0.0, self.distance])
+
+
+@dataclass
+class Light:
+    direction: np.ndarray              # unit vector toward the light, camera coordinates
+    color: np.ndarray                  # BGR intensity of the key light
+    ambient: np.ndarray                # BGR intensity of the ambient (sky) light
+    specular: float = 0.25
+    shininess: float = 24.0
+    shadow: float = 0.0                # 0 = no cast shadows, 1 = fully dark cast shadows
+
+
+def rotation_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Head rotation in camera coordinates (x right, y down, z forward), degrees.
+    yaw > 0 turns the nose toward the image's right, pitch > 0 lifts it, roll > 0 tilts the head
+    clockwise in the image."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    ry = np.array([[np.cos(y), 0, -np.sin(y)], [0, 1, 0], [np.sin(y), 0, np.cos(y)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(p), np.sin(p)], [0, -np.sin(p), np.cos(p)]])
+    rz = np.array([[np.cos(r), -np.sin(r), 0], [np.sin(r), np.cos(r), 0], [0, 0, 1]])
+    return rz @ rx @ ry
+
+
+def zbuffer(uv: np.ndarray, depth: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Index of the nearest sample per pixel, -1 where nothing was drawn. uv: (N, 2) pixels."""
+    ix = np.rint(uv[:, 0]).astype(np.int32)
+    iy = np.rint(uv[:, 1]).astype(np.int32)
+    ok = (ix >= 0) & (ix < width) & (iy >= 0) & (iy < height) & (depth > 1e-3)
+    idx = np.flatnonzero(ok).astype(np.int32)
+    pix = iy[ok] * width + ix[ok]
+    z = depth[ok].astype(np.float32)
+    buf = np.full(width * height, np.inf, np.float32)
+    np.minimum.at(buf, pix, z)
+    win = buf[pix] == z
+    owner = np.full(width * height, -1, np.int32)
+    owner[pix[win]] = idx[win]
+    return owner.reshape(height, width)
+
+
+def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: np.ndarray,
+                  res: float) -> np.ndarray:
+    """1 where an owner point sees the light, 0 where another sample is in front of it toward the
+    light (an orthographic shadow map built from all samples, resolution `res` camera units)."""
+    l = light_dir / np.linalg.norm(light_dir)
+    a = np.cross(l, [0.0, 1.0, 0.0] if abs(l[1]) < 0.9 else [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(l, a)
+    basis = np.stack([a, b, -l])             # depth grows away from the light
+    q = points_cam @ basis.T
+    qo = owner_points @ basis.T
+    lo = q[:, :2].min(axis=0)
+    size = np.ceil((q[:, :2].max(axis=0) - lo) / res).astype(int) + 2
+    if size.prod() > 4_000_000:
+        return np.ones(len(owner_points), np.float32)
+    ij = np.rint((q[:, :2] - lo) / res).astype(np.int32)
+    pix = ij[:, 1] * size[0] + ij[:, 0]
+    buf = np.full(size.prod(), np.inf, np.float32)
+    np.minimum.at(buf, pix, q[:, 2].astype(np.float32))
+    buf = cv2.erode(buf.reshape(size[1], size[0]), np.ones((3, 3), np.uint8)).ravel()  # fill pinholes
+    ijo = np.clip(np.rint((qo[:, :2] - lo) / res).astype(np.int32), 0, size - 1)
+    nearest = buf[ijo[:, 1] * size[0] + ijo[:, 0]]
+    bias = 4.0 * res
+    return np.clip(1.0 - (qo[:, 2] - nearest - bias) / (4.0 * res), 0.0, 1.0).astype(np.float32)
+
+
+def shade(samples: Samples, camera: Camera, light: Light, width: int, height: int):
+    """Render samples: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W))."""
+    pc = camera.to_camera(samples.points.astype(np.float32))
+    nc = samples.normals @ camera.rotation.T.astype(np.float32)
+    uv = camera.scale * pc[:, :2] / pc[:, 2:3] + np.asarray(camera.offset, np.float32)
+    owner = zbuffer(uv, pc[:, 2], width, height)
+    hit = owner >= 0
+    idx = owner[hit]
+    p, n = pc[idx], nc[idx]
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    view = -p / np.linalg.norm(p, axis=1, keepdims=True)
+    n = np.where((np.sum(n * view, axis=1) < 0)[:, None], -n, n)    # seen from inside: flip
+    l = light.direction / np.linalg.norm(light.direction)
+    ndl = n @ l
+    diffuse = np.clip((ndl + 0.15) / 1.15, 0.0, None)              # slight wrap: skin scatters light
+    if light.shadow > 0:
+        lit = shadow_factor(pc, l, p, res=0.012)
+        diffuse *= 1.0 - light.shadow * (1.0 - lit)
+    sky = 0.75 - 0.25 * n[:, 1]
+    h = l + view
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    spec = np.clip(np.sum(n * h, axis=1), 0, 1) ** light.shininess * light.specular * samples.gloss[idx]
+    if light.shadow > 0:
+        spec *= lit
+    col = samples.albedo[idx] * (light.ambient[None] * sky[:, None] + light.color[None] * diffuse[:, None])
+    col += spec[:, None] * light.color[None]
+    image = np.zeros((height, width, 3), np.float32)
+    image[hit] = col
+    return image, hit.astype(np.float32)
+
+
+def fill_holes(image: np.ndarray, coverage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fill pinholes (pixels no sample landed on, inside the surface) and one ring of pixels around
+    it with the mean of their covered neighbours; returns the filled image and a soft coverage."""
+    k = np.ones((3, 3), np.float32)
+    num = cv2.filter2D(image * coverage[..., None], -1, k, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.filter2D(coverage, -1, k, borderType=cv2.BORDER_CONSTANT)
+    filled = np.where(coverage[..., None] > 0, image, num / np.maximum(den, 1e-6)[..., None])
+    closed = np.maximum(coverage, (den >= 5).astype(np.float32))   # a hole surrounded by surface
+    soft = cv2.GaussianBlur(closed, (3, 3), 0.6)
+    soft = np.maximum(soft, closed * (den >= 7))
+    return filled, np.clip(soft, 0.0, 1.0)

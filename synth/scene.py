@@ -1,0 +1,332 @@
+"""FaceParams, sample_face and render: one random face in a random scene, with its 68 labels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from . import backgrounds, occluders
+from .head import Expression, HeadShape, Identity, chart_points, jaw_candidates
+from .parts import body_samples, ear_samples, eye_samples, head_samples, mouth_samples
+from .raster import Camera, Light, Samples, fill_holes, rotation_matrix, shade
+
+PIVOT = np.array([0.0, 0.3, 0.1])          # the head turns about a point between the ears
+
+
+@dataclass
+class Look:
+    """Colours and materials (BGR, 0..1) and styling."""
+
+    skin: tuple = (0.55, 0.62, 0.78)
+    skin_detail: float = 1.0
+    flush: float = 0.3
+    freckles: float = 0.0
+    eye_shadow: float = 0.12
+    lip_color: tuple = (0.42, 0.42, 0.70)
+    lip_strength: float = 0.7
+    brow_color: tuple = (0.12, 0.14, 0.18)
+    brow_density: float = 0.85
+    lashes: float = 0.6
+    hair_color: tuple = (0.10, 0.12, 0.16)
+    hair_style: str = "short"                # short | long | bald
+    hair_volume: float = 0.08
+    hairline: float = -0.78
+    hair_recess: float = 0.08
+    sideburns: float = 1.0
+    facial_hair: str = "none"                # none | stubble | moustache | beard | goatee
+    iris_color: tuple = (0.12, 0.22, 0.35)
+    iris_size: float = 1.0
+    pupil: float = 0.4
+    sclera: float = 1.0
+    teeth_color: tuple = (0.72, 0.82, 0.88)
+    teeth_show: float = 1.0
+    mouth_color: tuple = (0.10, 0.10, 0.30)
+    neck_width: float = 1.0
+    shirt_color: tuple = (0.5, 0.3, 0.2)
+
+
+@dataclass
+class Lighting:
+    azimuth: float = 20.0        # degrees, + = light from the image's right
+    elevation: float = 30.0      # degrees, + = from above
+    key: float = 0.85
+    ambient: float = 0.45
+    warmth: float = 0.0          # -1 blue .. 1 orange
+    ambient_tint: tuple = (1.0, 1.0, 1.0)
+    specular: float = 0.2
+    shininess: float = 20.0
+    shadow: float = 0.0          # strength of cast shadows
+
+
+@dataclass
+class Scene:
+    background: str = "plain"    # plain | gradient | clutter | noise | stripes | mixed
+    distractors: int = 0         # other (smaller) faces in the background
+    glasses: bool = False
+    glasses_color: tuple = (0.1, 0.1, 0.1)
+    glasses_shape: float = 0.5   # 0 round .. 1 rectangular
+    hand: bool = False           # a hand-like occluder over part of the face
+    bars: int = 0                # other occluding objects (bars, blobs)
+
+
+@dataclass
+class FaceParams:
+    identity: Identity = field(default_factory=Identity)
+    expression: Expression = field(default_factory=Expression)
+    look: Look = field(default_factory=Look)
+    lighting: Lighting = field(default_factory=Lighting)
+    scene: Scene = field(default_factory=Scene)
+    yaw: float = 0.0
+    pitch: float = 0.0
+    roll: float = 0.0
+    camera_distance: float = 7.0   # in U (outer-eye-corner distances, about 90 mm)
+    seed: int = 0                  # texture noise, background and occluder details
+
+
+# ---------------------------------------------------------------------------------------------
+def _surface(head: HeadShape, e: Expression, theta, y, w_jaw=None):
+    p, x = head.points(np.asarray(theta, float), np.asarray(y, float))
+    return head.deform(p, x, np.asarray(y, float), e, w_jaw)
+
+
+def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndarray:
+    """(68, 3) head-coordinate landmarks; jaw points on the silhouette seen from cam_pos."""
+    chart, wj = chart_points(head, e)
+    pts = np.zeros((68, 3))
+    idx = np.arange(17, 68)
+    theta = head.theta_of_x(chart[idx, 0], chart[idx, 1])
+    fixed = np.isfinite(wj[idx])
+    p, x = head.points(theta, chart[idx, 1].copy())
+    w = head.jaw_weight(x, chart[idx, 1])
+    w[fixed] = wj[idx][fixed]
+    pts[idx] = head.deform(p, x, chart[idx, 1], e, w)
+    # Jaw: landmark marching along each point's candidate curve.
+    th, yy = jaw_candidates(head)
+    d = 1e-3
+    p0 = _surface(head, e, th, yy)
+    pt = _surface(head, e, th + d, yy)
+    py = _surface(head, e, th, yy + d)
+    n = np.cross(py - p0, pt - p0)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    # The chin curve runs along y, so its cross product flips with theta's sign at 0: orient outward.
+    out = p0 - np.array([0.0, 0.2, 0.1])
+    n = np.where((np.sum(n * out, axis=-1) < 0)[..., None], -n, n)
+    facing = np.sum(n * (cam_pos - p0), axis=-1)
+    for k in range(17):
+        f = facing[k]
+        back = np.flatnonzero(f <= 0)
+        if len(back) == 0:
+            pts[k] = p0[k, -1]
+        elif back[0] == 0:
+            pts[k] = p0[k, 0]
+        else:
+            i = back[0]
+            a = f[i - 1] / (f[i - 1] - f[i])
+            pts[k] = p0[k, i - 1] * (1 - a) + p0[k, i] * a
+    return pts
+
+
+def _light(lg: Lighting) -> Light:
+    az, el = np.radians(lg.azimuth), np.radians(lg.elevation)
+    direction = np.array([np.sin(az) * np.cos(el), -np.sin(el), -np.cos(az) * np.cos(el)])
+    warm = np.array([1 - 0.25 * lg.warmth, 1.0, 1 + 0.2 * lg.warmth]) if lg.warmth >= 0 else \
+        np.array([1 - 0.3 * lg.warmth, 1 - 0.08 * lg.warmth, 1 + 0.15 * lg.warmth])
+    return Light(direction, lg.key * warm, lg.ambient * np.asarray(lg.ambient_tint), lg.specular,
+                 lg.shininess, lg.shadow)
+
+
+def _camera(params: FaceParams) -> Camera:
+    return Camera(rotation_matrix(params.yaw, params.pitch, params.roll), PIVOT, params.camera_distance)
+
+
+def render(params: FaceParams, width: int = 160, height: int = 160, face_px: float = 90,
+           center: tuple[float, float] | None = None, rng: np.random.Generator | None = None,
+           background: np.ndarray | None = None):
+    """Render one face. Returns (BGR uint8 image, (68, 2) float32 landmarks in pixels, info dict).
+
+    face_px is the width of the tight box of the 68 points; center is where that box's centre
+    lands (default: the image centre). rng drives texture noise, background and occluder details
+    (default: seeded from params.seed, so a FaceParams alone renders the same image every time).
+    `background`, if given, is a BGR uint8 image of the output size used instead of a generated one.
+    """
+    rng = np.random.default_rng(params.seed) if rng is None else rng
+    head = HeadShape(params.identity)
+    e = params.expression
+    cam = _camera(params)
+    cam_pos = cam.position
+    lm = landmarks_3d(head, e, cam_pos)
+    q = cam.project(lm)
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    scale = face_px / max(hi[0] - lo[0], 1e-6)
+    cx, cy = (width / 2.0, height / 2.0) if center is None else center
+    cam.scale = scale
+    cam.offset = (cx - scale * (lo[0] + hi[0]) / 2, cy - scale * (lo[1] + hi[1]) / 2)
+    pts = cam.project(lm).astype(np.float32)
+
+    near = max(params.camera_distance - 1.3, 0.5)
+    spacing = 1.0 * near / scale                       # under a pixel between samples on the face
+    theta_c = float(np.arctan2(cam_pos[0], -(cam_pos[2] - 0.1)))
+    look = params.look
+    skin, hair_info = head_samples(head, e, look, theta_c, spacing, rng, cam_pos)
+    parts = [skin, *eye_samples(head, e, look, spacing), *mouth_samples(head, e, look, spacing),
+             *ear_samples(head, look, spacing)]
+    # Body: only as far down as the image can show.
+    y_bottom_img = _lowest_visible_y(cam, height)
+    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos)
+    samples = Samples.concat(parts)
+    light = _light(params.lighting)
+    fg, cov = shade(samples, cam, light, width, height)
+    fg, cov = fill_holes(fg, cov)
+
+    if background is None:
+        bg = backgrounds.make(params.scene.background, width, height, rng)
+    else:
+        bg = background.astype(np.float32) / 255.0
+    sc = params.scene
+    if sc.distractors:
+        bg = occluders.add_distractors(bg, sc.distractors, rng, exclude=(lo, hi, cam))
+    img = fg * cov[..., None] + bg * (1 - cov[..., None])
+    if sc.glasses:
+        img = occluders.draw_glasses(img, head, e, cam, sc, light)
+    if sc.hand:
+        img = occluders.draw_hand(img, pts, look.skin, rng, light)
+    if sc.bars:
+        img = occluders.draw_bars(img, pts, sc.bars, rng)
+    img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    info = {
+        "yaw": float(params.yaw), "pitch": float(params.pitch), "roll": float(params.roll),
+        "eye_open_left": float(np.clip(e.eye_open_left, 0, 1)), "eye_open_right": float(np.clip(e.eye_open_right, 0, 1)),
+        "jaw_open": float(e.jaw_open), "smile": float(e.smile), "brow": float((e.brow_left + e.brow_right) / 2),
+        "brow_left": float(e.brow_left), "brow_right": float(e.brow_right), "lip_part": float(e.lip_part),
+        "pucker": float(e.pucker), "brow_frown": float(e.brow_frown),
+        "glasses": bool(sc.glasses), "hand": bool(sc.hand), "scale": float(scale),
+        "landmarks_3d": lm.astype(np.float32),
+    }
+    return img, pts, info
+
+
+def _lowest_visible_y(cam: Camera, height: int) -> float:
+    """Head-coordinate y below which the body cannot appear in the image (roughly)."""
+    ys = np.linspace(0.5, 5.0, 19)
+    p = np.stack([np.zeros_like(ys), ys, np.full_like(ys, 0.3)], -1)
+    v = cam.project(p)[:, 1]
+    inside = np.flatnonzero(v < height + 20)
+    return float(ys[inside[-1]] + 0.3) if len(inside) else 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# Random faces. Distributions are centred on real faces (see docs/renderer.md) with the
+# expressions a tracker must handle made common: closed eyes, winks, open mouths, smiles, brows.
+
+_SKIN_LIGHT = np.array([0.70, 0.78, 0.92])
+_SKIN_DARK = np.array([0.16, 0.23, 0.36])
+_HAIR = [(0.05, 0.05, 0.06), (0.08, 0.10, 0.14), (0.10, 0.16, 0.26), (0.16, 0.26, 0.40),
+         (0.35, 0.55, 0.72), (0.12, 0.22, 0.50), (0.55, 0.55, 0.58), (0.80, 0.80, 0.80)]
+_IRIS = [(0.08, 0.12, 0.20), (0.10, 0.22, 0.35), (0.35, 0.30, 0.20), (0.45, 0.40, 0.25), (0.25, 0.40, 0.30)]
+
+
+def _n(rng, sd, lo=-2.5, hi=2.5):
+    return float(np.clip(rng.standard_normal(), lo, hi) * sd)
+
+
+def sample_identity(rng: np.random.Generator) -> Identity:
+    return Identity(
+        face_width=1 + _n(rng, 0.05), face_length=1 + _n(rng, 0.05), jaw_width=1 + _n(rng, 0.07),
+        chin_width=1 + _n(rng, 0.12), forehead=1 + _n(rng, 0.05), head_depth=1 + _n(rng, 0.05),
+        eye_size=1 + _n(rng, 0.07), eye_spacing=1 + _n(rng, 0.04), eye_tilt=_n(rng, 0.015),
+        eye_height=1 + _n(rng, 0.15), nose_length=1 + _n(rng, 0.07), nose_width=1 + _n(rng, 0.12),
+        nose_height=1 + _n(rng, 0.15), mouth_width=1 + _n(rng, 0.07), mouth_y=_n(rng, 0.03),
+        upper_lip=1 + _n(rng, 0.2), lower_lip=1 + _n(rng, 0.2), brow_height=_n(rng, 0.03),
+        brow_arch=1 + _n(rng, 0.25), brow_thickness=1 + _n(rng, 0.25), cheeks=1 + _n(rng, 0.4),
+        chin_depth=1 + _n(rng, 0.3), asymmetry=rng.standard_normal((68, 2)) * 0.006)
+
+
+def sample_expression(rng: np.random.Generator) -> Expression:
+    def eye():
+        r = rng.random()
+        if r < 0.18:
+            return float(rng.uniform(0.0, 0.08))        # closed
+        if r < 0.33:
+            return float(rng.uniform(0.08, 0.6))        # half
+        if r < 0.85:
+            return float(rng.uniform(0.6, 1.1))         # open
+        return float(rng.uniform(1.1, 1.4))             # wide
+    left = eye()
+    r = rng.random()
+    right = left + _n(rng, 0.08) if r < 0.7 else (eye() if r < 0.85 else float(rng.uniform(0, 0.08)) if left > 0.5 else float(rng.uniform(0.7, 1.1)))
+    r = rng.random()
+    jaw = 0.0 if r < 0.38 else float(rng.uniform(0.0, 0.6)) if r < 0.75 else float(rng.uniform(0.6, 1.0))
+    r = rng.random()
+    smile = float(rng.uniform(0.3, 1.0)) if r < 0.35 else float(rng.uniform(-0.6, -0.15)) if r < 0.45 else _n(rng, 0.1)
+    brows = []
+    r = rng.random()
+    b = float(rng.uniform(0.3, 1.0)) if r < 0.3 else float(rng.uniform(-1.0, -0.3)) if r < 0.5 else _n(rng, 0.15)
+    for _ in range(2):
+        brows.append(float(np.clip(b + (_n(rng, 0.3) if rng.random() < 0.2 else _n(rng, 0.05)), -1, 1)))
+    return Expression(
+        eye_open_left=float(np.clip(left, 0, 1.4)), eye_open_right=float(np.clip(right, 0, 1.4)),
+        jaw_open=jaw, lip_part=float(rng.uniform(0, 1)) if rng.random() < 0.3 else 0.0,
+        smile=smile, smile_asym=_n(rng, 0.15, -2, 2), pucker=float(rng.uniform(0.3, 1)) if rng.random() < 0.12 else 0.0,
+        brow_left=brows[0], brow_right=brows[1], brow_frown=float(rng.uniform(0.2, 1)) if rng.random() < 0.2 else 0.0,
+        gaze_yaw=_n(rng, 12), gaze_pitch=_n(rng, 8))
+
+
+def sample_look(rng: np.random.Generator) -> Look:
+    t = rng.beta(1.2, 1.2)
+    skin = _SKIN_LIGHT * (1 - t) + _SKIN_DARK * t
+    skin = skin * (1 + rng.normal(0, 0.04, 3)) * rng.uniform(0.9, 1.1)
+    hair = np.asarray(_HAIR[rng.integers(len(_HAIR))]) * rng.uniform(0.8, 1.2)
+    r = rng.random()
+    style = "bald" if r < 0.08 else "long" if r < 0.4 else "short"
+    fh = "none"
+    if rng.random() < 0.3:
+        fh = ["stubble", "moustache", "beard", "goatee"][rng.integers(4)]
+    lip = skin * np.array([0.78, 0.72, 1.0]) * rng.uniform(0.75, 1.0)
+    if rng.random() < 0.15:
+        lip = np.array([0.2, 0.15, 0.6]) * rng.uniform(0.6, 1.1)     # lipstick
+    return Look(
+        skin=tuple(np.clip(skin, 0.05, 1)), skin_detail=float(rng.uniform(0.3, 1.5)), flush=float(rng.uniform(0, 0.5)),
+        freckles=float(rng.uniform(0, 1)) if rng.random() < 0.15 else 0.0, eye_shadow=float(rng.uniform(0.0, 0.3)),
+        lip_color=tuple(np.clip(lip, 0, 1)), lip_strength=float(rng.uniform(0.4, 0.9)),
+        brow_color=tuple(np.clip(hair * rng.uniform(0.5, 1.0), 0, 1)), brow_density=float(rng.uniform(0.45, 1.0)),
+        lashes=float(rng.uniform(0.2, 1.0)), hair_color=tuple(np.clip(hair, 0, 1)), hair_style=style,
+        hair_volume=float(rng.uniform(0.0, 0.16)), hairline=float(rng.uniform(-0.95, -0.62)),
+        hair_recess=float(rng.uniform(0.0, 0.3)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
+        iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
+        iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
+        teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
+        shirt_color=tuple(rng.uniform(0.05, 0.9, 3)))
+
+
+def sample_face(rng: np.random.Generator) -> FaceParams:
+    """A random identity, expression, pose, look, lighting and scene."""
+    ident = sample_identity(rng)
+    expr = sample_expression(rng)
+    look = sample_look(rng)
+    yaw = float(rng.uniform(-75, 75)) if rng.random() < 0.45 else _n(rng, 18, -3, 3)
+    pitch = float(rng.uniform(-40, 40)) if rng.random() < 0.25 else _n(rng, 12, -3, 3)
+    roll = float(rng.uniform(-30, 30)) if rng.random() < 0.2 else _n(rng, 8, -3, 3)
+    lighting = Lighting(
+        azimuth=float(rng.uniform(-90, 90)), elevation=float(rng.uniform(-25, 70)), key=float(rng.uniform(0.4, 1.1)),
+        ambient=float(rng.uniform(0.15, 0.65)), warmth=float(rng.uniform(-1, 1)),
+        ambient_tint=tuple(rng.uniform(0.85, 1.15, 3)), specular=float(rng.uniform(0.02, 0.4)),
+        shininess=float(rng.uniform(8, 40)), shadow=float(rng.uniform(0.4, 1.0)) if rng.random() < 0.4 else 0.0)
+    scene = Scene(
+        background=str(rng.choice(["plain", "gradient", "clutter", "noise", "stripes", "mixed"], p=[0.08, 0.15, 0.3, 0.2, 0.07, 0.2])),
+        distractors=int(rng.integers(1, 3)) if rng.random() < 0.12 else 0,
+        glasses=bool(rng.random() < 0.18), glasses_color=tuple(rng.uniform(0, 0.6, 3)), glasses_shape=float(rng.random()),
+        hand=bool(rng.random() < 0.1), bars=int(rng.integers(1, 3)) if rng.random() < 0.1 else 0)
+    return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll,
+                      camera_distance=float(np.exp(rng.uniform(np.log(3.5), np.log(15.0)))),
+                      seed=int(rng.integers(2**31)))
+
+
+def neutral_face() -> FaceParams:
+    """The mean face, frontal, plain background (for tests and documentation)."""
+    return FaceParams()
+
+
+__all__ = ["FaceParams", "Identity", "Expression", "Look", "Lighting", "Scene", "sample_face", "render",
+           "landmarks_3d", "neutral_face", "replace"]
