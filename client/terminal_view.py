@@ -210,19 +210,21 @@ class TerminalView:
         elif self._live is not None:
             self._live.update(self._renderable(), refresh=True)
 
-    def consume(self, frames: Iterable[Frame], clock_offset_ns: Callable[[], int] = lambda: 0) -> None:
-        """Show every frame of the iterator; ``clock_offset_ns``: daemon clock minus ours, now."""
+    def consume(self, frames: Iterable[Frame]) -> None:
+        """Show every frame of an iterator (frames from the same machine's daemon)."""
         self.set_state("connected")
         for frame in frames:
-            self.show(frame, clock_offset_ns())
+            self.show(frame)
 
 
-def run(host: str, port: int, token: str | None = None, *, out: TextIO | Console | None = None,
-        plain: bool | None = None, retry: bool = True, connect: Callable[..., object] | None = None) -> int:
-    """Show the stream of the daemon at host:port until Ctrl-C or the end of the stream (exit 0),
-    or until it cannot be reached or refuses us (exit 1, with the reason on stderr).
-
-    After a first successful connection a lost connection is shown and retried with backoff.
+def follow_stream(host: str, port: int, token: str | None,
+                  on_frame: Callable[[Frame, int], None], on_state: Callable[[str], None], *,
+                  preview: bool = False, retry: bool = True, program: str = "facemocap view",
+                  connect: Callable[..., object] | None = None) -> int:
+    """Subscribe (latest-wins) and hand each frame to ``on_frame(frame, clock_offset_ns)`` until
+    Ctrl-C or the end of the stream (0), or until the daemon cannot be reached or refuses us (1,
+    with the reason on stderr). After a first successful connection, a lost connection is
+    reported through ``on_state`` and retried with backoff. Shared by the terminal and web views.
     """
     from facemocap.protocol.status import RpcError, StatusCode
 
@@ -230,34 +232,42 @@ def run(host: str, port: int, token: str | None = None, *, out: TextIO | Console
         from facemocap.client import Client  # late: the drawing code needs no connection
         connect = Client
     retryable = (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED)
-    view = TerminalView(out, title=f"facemocap {host}:{port}", plain=plain)
     ever_connected, backoff = False, 0.5
-    with view:
-        while True:
+    while True:
+        try:
+            on_state("connecting")
+            with connect(host, port, token=token, timeout=5) as client:
+                ever_connected, backoff = True, 0.5
+                on_state("connected")
+                for frame in client.subscribe(policy="latest", preview=preview):
+                    on_frame(frame, getattr(client, "clock_offset_ns", 0))
+            on_state("stream ended")
+            return 0
+        except KeyboardInterrupt:
+            return 0
+        except (RpcError, OSError) as e:
+            reason = e.message if isinstance(e, RpcError) else (str(e) or type(e).__name__)
+            lost = isinstance(e, OSError) or e.code in retryable
+            if not (lost and ever_connected and retry):
+                on_state("cannot connect" if lost else "refused")
+                hint = ("Is the daemon running?  Start it with `facemocap serve` (or `facemocap demo`)."
+                        if lost else "")
+                if isinstance(e, RpcError) and e.code == StatusCode.UNAUTHENTICATED:
+                    hint = "The daemon wants a token: pass --token (the one it was started with)."
+                print(f"{program}: {host}:{port}: {e}\n{hint}".rstrip(), file=sys.stderr)
+                return 1
+            on_state(f"disconnected ({reason}); retrying in {backoff:.1f} s")
             try:
-                view.set_state("connecting")
-                with connect(host, port, token=token, timeout=5) as client:
-                    ever_connected, backoff = True, 0.5
-                    view.consume(client.subscribe(policy="latest"),
-                                 clock_offset_ns=lambda: getattr(client, "clock_offset_ns", 0))
-                view.set_state("stream ended")
-                return 0
+                time.sleep(backoff)
             except KeyboardInterrupt:
                 return 0
-            except (RpcError, OSError) as e:
-                reason = e.message if isinstance(e, RpcError) else (str(e) or type(e).__name__)
-                lost = isinstance(e, OSError) or e.code in retryable
-                if not (lost and ever_connected and retry):
-                    view.set_state("cannot connect" if lost else "refused")
-                    hint = ("Is the daemon running?  Start it with `facemocap serve` (or `facemocap demo`)."
-                            if lost else "")
-                    if isinstance(e, RpcError) and e.code == StatusCode.UNAUTHENTICATED:
-                        hint = "The daemon wants a token: pass --token (the one it was started with)."
-                    print(f"facemocap view: {host}:{port}: {e}\n{hint}".rstrip(), file=sys.stderr)
-                    return 1
-                view.set_state(f"disconnected ({reason}); retrying in {backoff:.1f} s")
-                try:
-                    time.sleep(backoff)
-                except KeyboardInterrupt:
-                    return 0
-                backoff = min(backoff * 2, 5.0)
+            backoff = min(backoff * 2, 5.0)
+
+
+def run(host: str, port: int, token: str | None = None, *, out: TextIO | Console | None = None,
+        plain: bool | None = None, retry: bool = True, connect: Callable[..., object] | None = None) -> int:
+    """The terminal dashboard of the daemon at host:port until Ctrl-C (0), or 1 when it cannot be
+    reached (the reason on stderr). This is what ``facemocap demo`` and ``facemocap view`` call."""
+    view = TerminalView(out, title=f"facemocap {host}:{port}", plain=plain)
+    with view:
+        return follow_stream(host, port, token, view.show, view.set_state, retry=retry, connect=connect)

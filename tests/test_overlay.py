@@ -19,7 +19,7 @@ def face_points(cx: float, cy: float, s: float) -> np.ndarray:
     def arc(x0, y0, w, h, degrees):
         a = np.radians(degrees)
         return np.stack([x0 + w * np.cos(a), y0 - h * np.sin(a)], 1)
-    jaw = arc(cx, cy, s, -1.2 * s, np.linspace(180, 360, 17))
+    jaw = arc(cx, cy, s, 1.2 * s, np.linspace(180, 360, 17))
     brow_l = np.stack([np.linspace(cx - 0.8 * s, cx - 0.2 * s, 5), np.full(5, cy - 0.5 * s)], 1)
     brow_r = brow_l * (-1, 1) + (2 * cx, 0)
     brow_r = brow_r[::-1]
