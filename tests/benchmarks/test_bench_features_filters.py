@@ -1,4 +1,4 @@
-"""Per-frame cost of the stages after the landmarks: expression features, head pose, filtering.
+"""Per-frame cost of the stages after the landmarks: filtering, head pose, expression features.
 
 Benchmarks, not timed tests: ``make bench`` times them (compare runs with ``--benchmark-compare``);
 ``make test`` runs each once with ``--benchmark-disable`` so they cannot rot. Each also checks its
@@ -9,7 +9,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+import pytest
+
 from facemocap.server.features import FeatureExtractor, openvhead_measures
+from facemocap.server.filters import FILTERS, make_filter
 from facemocap.server.pose import PoseEstimator, seed_pose
 
 IMAGE_SIZE = (640, 480)
@@ -43,3 +47,14 @@ def test_bench_pose_seed_six_points(benchmark, next_points):
     """The seed's six-point EPnP (kept for the Unity bridge)."""
     rvec, tvec = benchmark(lambda: seed_pose(next_points(), IMAGE_SIZE))
     assert rvec.size == 3 and tvec.size == 3
+
+
+@pytest.mark.parametrize("name", sorted(FILTERS))
+def test_bench_filter(benchmark, name, next_points):
+    """One frame of 68 points through each landmark filter (the daemon runs one per tracked face)."""
+    smooth = make_filter(name)
+    clock = iter(np.arange(0.0, 1e6, 1 / 60))
+    for _ in range(10):
+        smooth(next_points(), next(clock))
+    out = benchmark(lambda: smooth(next_points(), next(clock)))
+    assert out.shape == (68, 2) and np.isfinite(out).all()
