@@ -15,9 +15,9 @@ Two solvers live here:
 Axes. The 3D models use x to the image's right (the face's left), y up, z out of the face towards the
 camera, origin at the nose tip. OpenCV's camera has y down and z forward, so a face looking straight
 into the camera has R = diag(1, -1, -1), a rotation of pi about x (hence w ~ 0, |x| ~ 1 in the seed's
-quaternion). yaw/pitch/roll are the rotation *relative to that frontal pose*: yaw > 0 when the face turns
-towards the image's right, pitch > 0 when the face looks up, roll > 0 when the eye line tilts clockwise
-in the image (the same sign as ``crop.eye_line_angle``).
+quaternion). yaw/pitch/roll are the rotation *relative to that frontal pose* (order in
+``rotation_from_euler``): yaw > 0 when the face turns towards the image's right, pitch > 0 when the face
+looks up, roll > 0 when the eye line tilts clockwise in the image (the sign of ``crop.eye_line_angle``).
 """
 
 from __future__ import annotations
@@ -100,23 +100,39 @@ DEFAULT_POSE_POINTS = (0, 1, 2, 14, 15, 16, 27, 28, 29, 30, 31, 32, 33, 34, 35, 
 FRONTAL = np.diag([1.0, -1.0, -1.0])  # camera-from-model rotation of a face looking into the camera
 
 
-def euler_from_rotation(r_cam: np.ndarray) -> tuple[float, float, float]:
-    """(yaw, pitch, roll) in degrees of a camera-from-model rotation, relative to the frontal pose
-    (signs in the module docstring). Head = Ry(yaw) . Rx(-pitch) . Rz(-roll) in the model's axes."""
-    h = FRONTAL.T @ r_cam
-    yaw = np.degrees(np.arctan2(h[0, 2], h[2, 2]))
-    pitch = -np.degrees(np.arcsin(np.clip(-h[1, 2], -1.0, 1.0)))
-    roll = -np.degrees(np.arctan2(h[1, 0], h[1, 1]))
-    return float(yaw), float(pitch), float(roll)
+def _ry(a: float) -> np.ndarray:
+    return np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+
+
+def _rx(a: float) -> np.ndarray:
+    return np.array([[1, 0, 0], [0, np.cos(a), np.sin(a)], [0, -np.sin(a), np.cos(a)]])
+
+
+def _rz(a: float) -> np.ndarray:
+    return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 
 
 def rotation_from_euler(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """Inverse of ``euler_from_rotation``: camera-from-model rotation for a head at yaw/pitch/roll (deg)."""
-    a, b, c = np.radians([yaw, -pitch, -roll])
-    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
-    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
-    rz = np.array([[np.cos(c), -np.sin(c), 0], [np.sin(c), np.cos(c), 0], [0, 0, 1]])
-    return FRONTAL @ ry @ rx @ rz
+    """Camera-from-model rotation of a head at yaw/pitch/roll (degrees): the frontal pose, turned by yaw
+    about the head's vertical axis, then pitch, then roll about the camera's axis (the image plane), the
+    same order as the synthetic renderer (``facemocap.synth``), so its ground truth compares directly."""
+    y, p, r = np.radians([yaw, pitch, roll])
+    return _rz(r) @ _rx(p) @ _ry(y) @ FRONTAL
+
+
+def euler_from_rotation(r_cam: np.ndarray) -> tuple[float, float, float]:
+    """(yaw, pitch, roll) in degrees of a camera-from-model rotation (inverse of ``rotation_from_euler``)."""
+    m = np.asarray(r_cam, np.float64) @ FRONTAL
+    yaw = np.degrees(np.arctan2(m[2, 0], m[2, 2]))
+    pitch = np.degrees(np.arcsin(np.clip(-m[2, 1], -1.0, 1.0)))
+    roll = np.degrees(np.arctan2(-m[0, 1], m[1, 1]))
+    return float(yaw), float(pitch), float(roll)
+
+
+def rotation_error_deg(r_a: np.ndarray, r_b: np.ndarray) -> float:
+    """The angle of the rotation between two orientations (degrees): a convention-free pose error."""
+    c = (np.trace(np.asarray(r_a).T @ np.asarray(r_b)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def reprojection_rms(model: np.ndarray, image_points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray,
