@@ -163,12 +163,16 @@ class FeatureExtractor:
         self._refresh_neutral()
 
     def reset(self) -> None:
-        """A new face: forget history, neutral (unless set by calibrate) and eye state."""
+        """The track was lost: forget the eye state (the neutral face is kept, it is the same user)."""
+        self._closed = {"L": False, "R": False}
+        self._episode = None
+
+    def forget(self) -> None:
+        """A different user: also forget the history and the automatic neutral (not a calibrated one)."""
+        self.reset()
         self._history.clear()
         if not self._manual:
             self._neutral = None
-        self._closed = {"L": False, "R": False}
-        self._episode = None
 
     def _refresh_neutral(self) -> None:
         if not self._history:

@@ -6,13 +6,23 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from facemocap.server.crop import crop_for_points
-from facemocap.server.detect import CascadeDetector, crop_for_box
-from facemocap.server.landmarks import LandmarkModel
+from facemocap.protocol.frame import Frame
+from facemocap.server.crop import box_of, crop_for_points
+from facemocap.server.detect import CascadeDetector, DetectorOptions, crop_for_box
+from facemocap.server.features import FEATURE_NAMES, FeatureExtractor, FeatureOptions
+from facemocap.server.filters import DEFAULT_FILTER, make_filter
+from facemocap.server.landmarks import LandmarkModel, ModelUnavailable
+from facemocap.server.pose import PoseEstimator, PoseOptions
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -53,3 +63,229 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
         center, size, angle = crop_for_points(result.points, scale)
         result = model.predict(image, center, size, angle)
     return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
+
+
+# --- the per-frame pipeline ------------------------------------------------------------------------
+
+STAGES = ("detect", "landmarks", "filter", "pose", "features", "total")
+
+
+@dataclass
+class PipelineOptions:
+    model_path: str | None = None          # None: the packaged model
+    threads: int = 1                       # onnxruntime intra-op threads
+    detector: DetectorOptions = field(default_factory=DetectorOptions)
+    filter: str = DEFAULT_FILTER           # "one_euro" | "kalman" (the seed's) | "none"
+    filter_params: dict = field(default_factory=dict)
+    pose: PoseOptions = field(default_factory=PoseOptions)
+    features: FeatureOptions = field(default_factory=FeatureOptions)
+    track_threshold: float = 0.5           # face confidence below this: the track is lost
+    acquire_threshold: float = 0.5         # ... and a fresh detection below this is not a face
+    refine_on_acquire: bool = True         # after a detection, re-crop once from the first points
+    min_inside: float = 0.5                # the face box must be at least this much inside the image
+
+
+class Pipeline:
+    """One camera's pipeline: call ``process`` for each frame in order. Not thread-safe: one capture
+    loop owns it; ``set_params``/``calibrate`` from other threads are applied at the next frame."""
+
+    def __init__(self, options: PipelineOptions | None = None, model: LandmarkModel | None = None,
+                 detector: CascadeDetector | None = None):
+        self.options = options or PipelineOptions()
+        self.detector = detector or CascadeDetector(self.options.detector)
+        self.model = model
+        self.degraded_reason: str | None = None
+        if self.model is None:
+            try:
+                self.model = LandmarkModel.load(self.options.model_path, threads=self.options.threads)
+            except ModelUnavailable as e:
+                self.degraded_reason = f"landmark model unavailable, cascade only: {e.reason}"
+                log.warning("%s", self.degraded_reason)
+        self.filter = make_filter(self.options.filter, **self.options.filter_params)
+        self.pose = PoseEstimator(self.options.pose)
+        self.features = FeatureExtractor(self.options.features)
+        self._track: np.ndarray | None = None     # last raw points: the next crop comes from them
+        self._frame_id = 0
+        self._pending: list = []                   # changes from other threads, applied between frames
+        self._lock = threading.Lock()
+        self.counters = {"frames": 0, "faces": 0, "detections": 0, "acquired": 0, "lost": 0, "errors": 0}
+
+    # -- description --------------------------------------------------------------------------------
+    @property
+    def feature_names(self) -> list[str]:
+        return list(FEATURE_NAMES)
+
+    @property
+    def stage_names(self) -> list[str]:
+        return list(STAGES)
+
+    @property
+    def tracking(self) -> bool:
+        return self._track is not None
+
+    def health(self) -> tuple[str, str]:
+        if self.degraded_reason:
+            return "DEGRADED", self.degraded_reason
+        return "SERVING", ""
+
+    def describe(self) -> dict:
+        return {"model": None if self.model is None else self.model.info.describe(),
+                "degraded": self.degraded_reason, "params": self.get_params()}
+
+    # -- parameters (any thread) --------------------------------------------------------------------
+    def get_params(self) -> dict:
+        return {"filter": self.filter.name, "filter_params": dict(self.options.filter_params),
+                "track_threshold": self.options.track_threshold,
+                "acquire_threshold": self.options.acquire_threshold,
+                "calibration": self.features.calibration}
+
+    def set_params(self, params: dict) -> dict:
+        """Change the filter (``filter``, ``filter_params``) or thresholds; validated now, applied
+        at the next frame. Unknown keys are an error (nothing is half-applied)."""
+        allowed = {"filter", "filter_params", "track_threshold", "acquire_threshold"}
+        unknown = set(params) - allowed
+        if unknown:
+            raise ValueError(f"unknown parameters {sorted(unknown)}; settable: {sorted(allowed)}")
+        name = params.get("filter", self.filter.name)
+        fparams = params.get("filter_params", self.options.filter_params if name == self.filter.name else {})
+        if not isinstance(fparams, dict):
+            raise ValueError("filter_params must be a map")
+        new_filter = make_filter(name, **fparams) if ("filter" in params or "filter_params" in params) else None
+        thresholds = {}
+        for key in ("track_threshold", "acquire_threshold"):
+            if key in params:
+                v = params[key]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= 1.0:
+                    raise ValueError(f"{key} must be a number in 0..1")
+                thresholds[key] = float(v)
+
+        def apply() -> None:
+            if new_filter is not None:
+                self.filter = new_filter
+                self.options.filter, self.options.filter_params = name, dict(fparams)
+            for k, v in thresholds.items():
+                setattr(self.options, k, v)
+
+        with self._lock:
+            self._pending.append(apply)
+        return {**self.get_params(), **({"filter": name, "filter_params": dict(fparams)} if new_filter else {}),
+                **thresholds}
+
+    def calibrate(self, frames: int = 15) -> dict:
+        """Take the user's neutral face from the next ``frames`` frames with a face."""
+        with self._lock:
+            self._pending.append(lambda: self.features.calibrate(frames))
+        return {"calibration": "collecting", "frames": int(frames)}
+
+    def reset(self) -> None:
+        self._lose()
+
+    # -- per frame ----------------------------------------------------------------------------------
+    def process(self, image: np.ndarray, t_capture_ns: int, ground_truth: dict | None = None) -> Frame:
+        with self._lock:
+            pending, self._pending = self._pending, []
+        for change in pending:
+            change()
+        t_start = time.perf_counter_ns()
+        h, w = image.shape[:2]
+        frame = Frame(frame_id=self._frame_id, t_capture_ns=int(t_capture_ns), image_size=(int(w), int(h)),
+                      ground_truth=ground_truth)
+        self._frame_id += 1
+        self.counters["frames"] += 1
+        timings = {name: 0.0 for name in STAGES}
+        try:
+            if self.model is None:
+                self._cascade_only(image, frame, timings)
+            else:
+                self._track_face(image, frame, timings)
+        except Exception as e:  # noqa: BLE001 - one bad frame must not end the capture loop
+            self.counters["errors"] += 1
+            log.exception("frame %d failed; tracking reset", frame.frame_id)
+            self._lose()
+            frame.face, frame.landmarks, frame.pose, frame.features, frame.events = False, None, None, {}, []
+            frame.box = frame.face_confidence = frame.confidence = None
+            del e
+        timings["total"] = (time.perf_counter_ns() - t_start) / 1e6
+        frame.timings_ms = timings
+        frame.t_processed_ns = time.monotonic_ns()
+        if frame.face:
+            self.counters["faces"] += 1
+        return frame
+
+    def _lose(self) -> None:
+        if self._track is not None:
+            self.counters["lost"] += 1
+        self._track = None
+        self.filter.reset()
+        self.pose.reset()
+        self.features.reset()
+
+    def _detect(self, image: np.ndarray, timings: dict):
+        t = time.perf_counter_ns()
+        found = self.detector.detect(image)
+        timings["detect"] += (time.perf_counter_ns() - t) / 1e6
+        self.counters["detections"] += 1
+        return found[0] if found else None
+
+    def _cascade_only(self, image: np.ndarray, frame: Frame, timings: dict) -> None:
+        found = self._detect(image, timings)
+        if found is not None:
+            frame.face, frame.box, frame.face_confidence = True, found.box, None
+
+    def _inside(self, points: np.ndarray, w: int, h: int) -> bool:
+        x0, y0, x1, y1 = box_of(points)
+        area = max(x1 - x0, 1e-6) * max(y1 - y0, 1e-6)
+        ix = max(0.0, min(x1, w) - max(x0, 0.0))
+        iy = max(0.0, min(y1, h) - max(y0, 0.0))
+        return ix * iy / area >= self.options.min_inside
+
+    def _track_face(self, image: np.ndarray, frame: Frame, timings: dict) -> None:
+        o, model = self.options, self.model
+        h, w = image.shape[:2]
+        scale = model.info.crop_scale
+        result = None
+        t = time.perf_counter_ns()
+        if self._track is not None:
+            result = model.predict(image, *crop_for_points(self._track, scale))
+            if result.face_confidence < o.track_threshold or not self._inside(result.points, w, h):
+                result = None
+                self._lose()
+        timings["landmarks"] += (time.perf_counter_ns() - t) / 1e6
+        if result is None:
+            found = self._detect(image, timings)
+            if found is None:
+                return
+            t = time.perf_counter_ns()
+            result = model.predict(image, *crop_for_box(found.box, scale))
+            if o.refine_on_acquire and result.face_confidence >= o.acquire_threshold:
+                result = model.predict(image, *crop_for_points(result.points, scale))
+            timings["landmarks"] += (time.perf_counter_ns() - t) / 1e6
+            if result.face_confidence < o.acquire_threshold or not self._inside(result.points, w, h):
+                return
+            self.counters["acquired"] += 1
+        raw = result.points.astype(np.float64)
+        self._track = raw
+        t_s = frame.t_capture_ns / 1e9
+
+        t = time.perf_counter_ns()
+        smooth = self.filter(raw, t_s)
+        timings["filter"] = (time.perf_counter_ns() - t) / 1e6
+
+        t = time.perf_counter_ns()
+        try:
+            frame.pose = self.pose.estimate(smooth, (w, h))
+        except (ValueError, cv2.error):
+            frame.pose = None                        # degenerate points: no pose this frame
+        timings["pose"] = (time.perf_counter_ns() - t) / 1e6
+
+        t = time.perf_counter_ns()
+        feats = self.features.update(raw, t_s)       # raw points: the filter's lag would blunt blinks
+        timings["features"] = (time.perf_counter_ns() - t) / 1e6
+
+        frame.face = True
+        frame.landmarks = smooth.astype(np.float32)
+        frame.confidence = result.point_confidence
+        frame.face_confidence = result.face_confidence
+        frame.box = box_of(smooth)
+        frame.features = feats.values
+        frame.events = feats.events
