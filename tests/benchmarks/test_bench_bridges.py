@@ -67,3 +67,64 @@ def test_bench_unity_send_loopback(benchmark):
     stop.set()
     t.join(2)
     listener.close()
+
+
+def test_bench_daemon_to_unity_round(benchmark):
+    """One frame from FrameServer.publish to the Unity side's read, through the client library
+    (latest-wins) and the bridge: the latency the bridge path adds (the frame's pose carries its id)."""
+    from facemocap.client.unity import SEED_UNITS_PER_MM, run_unity_bridge
+    from facemocap.protocol.frame import FrameCodec, Pose
+    from facemocap.server.transport import FrameServer, ServerOptions
+
+    from facemocap.server.features import OPENVHEAD_NAMES
+
+    server = FrameServer(ServerOptions(port=0), codec=FrameCodec(list(OPENVHEAD_NAMES), [])).start()
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    got = threading.Condition()
+    last = [-1]
+
+    def unity():
+        conn, _ = listener.accept()
+        while data := conn.recv(1024):                # one read = one message, as SocketServer.cs
+            with got:
+                last[0] = round(float(data.split(b":")[0]) / SEED_UNITS_PER_MM)
+                got.notify_all()
+        conn.close()
+
+    threading.Thread(target=unity, daemon=True).start()
+    stop = threading.Event()
+    bridge = threading.Thread(target=run_unity_bridge, daemon=True, args=(
+        "127.0.0.1", server.port, UnityOptions(port=listener.getsockname()[1], pose="filtered", max_rate_hz=1e6),
+        stop))
+    bridge.start()
+    points = np.zeros((68, 2), np.float32)
+    ids = iter(range(10 ** 9))
+
+    def frame_with_id(i: int) -> Frame:
+        pose = Pose(np.array([np.pi, 0, 0]), (0.0, 1.0, 0.0, 0.0), (0, 0, 0), np.array([float(i), 0, 500.0]), 0.0)
+        return Frame(frame_id=i, t_capture_ns=i, face=True, image_size=IMAGE_SIZE, landmarks=points, pose=pose,
+                     features={"leftEyeWid": 0.2, "rightEyeWid": 0.2, "mouthWid": 0.05, "mouthLen": 0.3})
+
+    def one_round():
+        i = next(ids)
+        with got:
+            server.publish(frame_with_id(i))
+            assert got.wait_for(lambda: last[0] >= i, timeout=10), "frame never reached Unity"
+
+    with got:                                          # until the bridge has subscribed and connected
+        for _ in range(1000):
+            server.publish(frame_with_id(0))
+            if got.wait_for(lambda: last[0] >= 0, timeout=0.01):
+                break
+    next(ids)
+    try:
+        benchmark.pedantic(one_round, rounds=300, warmup_rounds=20)
+    finally:
+        stop.set()
+        server.publish(frame_with_id(-1))             # the bridge checks stop at its next frame
+        bridge.join(5)
+        server.close()
+        listener.close()
+    assert not bridge.is_alive()
