@@ -396,7 +396,8 @@ class Client:
                         raise call.error
                     return
         finally:
-            self._send(core.cancel(call)) if self.connected else None
+            if self.connected:
+                self._send(core.cancel(call))
 
     def subscribe(self, policy: str = "latest", fields: list[str] | None = None, max_rate: float | None = None,
                   preview: bool = False, window: int = DEFAULT_WINDOW, queue_size: int | None = None,
@@ -438,9 +439,9 @@ class Client:
             while True:
                 while not call.items and not call.done:
                     self._pump(None)
-                if policy == "latest" and call.items:
-                    while self._pump(None, wait=False) and self._readable():
-                        pass     # drain what has arrived, to yield the newest
+                if policy == "latest":
+                    while call.items and self._readable():
+                        self._pump(None, wait=False)     # drain what has arrived, to yield the newest
                 if call.items:
                     n_before = len(call.items)
                     if policy == "latest":
@@ -453,9 +454,9 @@ class Client:
                         sub.received += 1
                         message = call.items.popleft()
                         grant = 1
+                    frame = _decode(codec, message)      # first: the frame's latency excludes the credit
                     if not call.done:
                         self._send(core.proto.send_credit(call.stream_id, grant))
-                    frame = _decode(codec, message)
                     sub.yielded += 1
                     yield frame
                 elif call.done:
@@ -656,10 +657,11 @@ class AsyncClient:
                         grant = 1
                         sub.received += 1
                         message = call.items.popleft()
+                    frame = _decode(codec, message)
                     if not call.done:
                         self._write(self._core.proto.send_credit(call.stream_id, grant))
                     sub.yielded += 1
-                    yield _decode(codec, message)
+                    yield frame
                 elif call.done:
                     if call.error is not None:
                         raise call.error

@@ -51,8 +51,9 @@ class Pose:
     reprojection_error: float                         # RMS, pixels
 
     def to_wire(self) -> list[float]:
-        return [*map(float, self.rvec), *map(float, self.quaternion), *map(float, self.euler_deg),
-                *map(float, self.translation), float(self.reprojection_error)]
+        return [*np.asarray(self.rvec, np.float64).tolist(), *map(float, self.quaternion),
+                *map(float, self.euler_deg), *np.asarray(self.translation, np.float64).tolist(),
+                float(self.reprojection_error)]
 
     @classmethod
     def from_wire(cls, v: list[float]) -> "Pose":
@@ -96,12 +97,17 @@ def _f32_bytes(a: np.ndarray | None, shape: tuple[int, ...]) -> bytes | None:
     return a.tobytes()
 
 
+_F32 = np.dtype("<f4")
+_NAN = float("nan")
+
+
 def _f32_array(b: Any, shape: tuple[int, ...]) -> np.ndarray | None:
     if b is None:
         return None
-    if not isinstance(b, (bytes, bytearray, memoryview)) or len(b) != 4 * int(np.prod(shape)):
-        raise ValueError(f"expected {4 * int(np.prod(shape))} bytes of float32")
-    return np.frombuffer(b, dtype="<f4").reshape(shape)
+    n = 4 * shape[0] * (shape[1] if len(shape) > 1 else 1)
+    if not isinstance(b, (bytes, bytearray, memoryview)) or len(b) != n:
+        raise ValueError(f"expected {n} bytes of float32")
+    return np.frombuffer(b, dtype=_F32).reshape(shape)
 
 
 class FrameCodec:
@@ -112,8 +118,10 @@ class FrameCodec:
         self.stage_names = list(stage_names)
 
     def to_wire(self, f: Frame) -> list[Any]:
-        feats = [float(f.features.get(n, float("nan"))) for n in self.feature_names] if f.features else None
-        times = [float(f.timings_ms.get(n, 0.0)) for n in self.stage_names] if f.timings_ms else None
+        get = f.features.get
+        feats = [float(get(n, _NAN)) for n in self.feature_names] if f.features else None
+        get = f.timings_ms.get
+        times = [float(get(n, 0.0)) for n in self.stage_names] if f.timings_ms else None
         return [SCHEMA_VERSION, int(f.frame_id), int(f.t_capture_ns), int(f.t_processed_ns),
                 int(f.t_published_ns), bool(f.face), list(f.image_size),
                 None if f.box is None else [float(x) for x in f.box],

@@ -1,0 +1,173 @@
+"""Benchmarks of the protocol: frame encode/decode, the server's publish() cost, and loopback fan-out
+(published → decoded in each subscriber) with 16 and 128 subscribers at 60 fps.
+
+    .venv/bin/python -m pytest -q tests/benchmarks/test_bench_protocol.py --benchmark-only
+
+The fan-out benchmarks run the server in this process and the subscribers in separate processes
+(asyncio clients, as real apps are separate processes); each subscriber timestamps every frame it has
+decoded on the shared monotonic clock, and the latency figures land in the benchmark's ``extra_info``
+(p50/p99/max µs, frames received and dropped per subscriber). With --benchmark-disable (``make test``)
+they run for a fraction of a second as a smoke test.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+from facemocap.client import Client
+from facemocap.protocol.frame import Frame, FrameCodec, Pose
+from facemocap.server.transport import FrameServer, ServerOptions
+
+FEATURES = [f"feature{i:02d}" for i in range(22)]           # as many as server/features.py publishes
+STAGES = ["detect", "track", "landmarks", "filter", "pose", "features"]
+
+
+def realistic_frame(i: int) -> Frame:
+    rng = np.random.default_rng(i)
+    return Frame(frame_id=i, t_capture_ns=time.monotonic_ns(), t_processed_ns=time.monotonic_ns(), face=True,
+                 image_size=(640, 480), box=(200.0, 120.0, 440.0, 360.0), face_confidence=0.97,
+                 landmarks=(rng.random((68, 2), dtype=np.float32) * 400 + 100),
+                 confidence=rng.random(68, dtype=np.float32),
+                 pose=Pose(rng.normal(size=3), (0.99, 0.01, 0.1, 0.02), (11.5, -3.2, 1.1),
+                           np.array([10.0, -5.0, 620.0]), 1.3),
+                 features={n: float(v) for n, v in zip(FEATURES, rng.random(len(FEATURES)))},
+                 events=[], timings_ms={s: 0.5 for s in STAGES})
+
+
+def test_bench_frame_encode(benchmark):
+    codec = FrameCodec(FEATURES, STAGES)
+    f = realistic_frame(1)
+    data = benchmark(codec.encode, f)
+    assert 600 < len(data) < 1400
+    benchmark.extra_info["bytes"] = len(data)
+
+
+def test_bench_frame_decode(benchmark):
+    codec = FrameCodec(FEATURES, STAGES)
+    data = codec.encode(realistic_frame(1))
+    g = benchmark(codec.decode, data)
+    assert g.landmarks.shape == (68, 2) and len(g.features) == len(FEATURES)
+
+
+def test_bench_frame_encode_decode(benchmark):
+    codec = FrameCodec(FEATURES, STAGES)
+    f = realistic_frame(1)
+    g = benchmark(lambda: codec.decode(codec.encode(f)))
+    np.testing.assert_array_equal(g.landmarks, f.landmarks)
+
+
+def test_bench_publish_cost_in_the_capture_thread(benchmark):
+    """What publish() costs the capture loop while 16 subscribers (another process) are attached."""
+    server = FrameServer(ServerOptions(port=0), codec=FrameCodec(FEATURES, STAGES)).start()
+    subs = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(server.port), "16", "0", "600"],
+                            stdout=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while len(server.stats()["subscriptions"]) < 16 and time.monotonic() < deadline:
+            server.publish(realistic_frame(0))
+            time.sleep(0.01)
+        assert len(server.stats()["subscriptions"]) == 16
+        frames = [realistic_frame(i) for i in range(64)]
+        it = iter(range(10 ** 9))
+        before = server.stats()["subscriptions"][0]["sent"]
+
+        def publish():
+            f = frames[next(it) % 64]
+            f.t_published_ns = 0
+            server.publish(f)
+
+        benchmark(publish)
+        time.sleep(0.2)
+        assert server.stats()["subscriptions"][0]["sent"] > before     # the frames really went out
+    finally:
+        subs.kill()
+        subs.wait()
+        server.close()
+
+
+# A subscriber process: N asyncio clients on one loop, each recording published → decoded latency.
+SUBSCRIBER = r"""
+import asyncio, json, sys, time
+from facemocap.client import AsyncClient, Subscription
+port, n, warmup, duration = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+
+async def one(start, lat, stats):
+    async with AsyncClient(port=port, timeout=30) as c:
+        async for f in c.subscribe(stats=stats):
+            if f.t_received_ns >= start + duration * 1e9:
+                return
+            if f.t_received_ns >= start:
+                lat.append(f.t_received_ns - f.t_published_ns)
+
+async def main():
+    start = time.monotonic_ns() + int(warmup * 1e9)
+    lats, stats = [[] for _ in range(n)], [Subscription() for _ in range(n)]
+    await asyncio.gather(*(one(start, lats[k], stats[k]) for k in range(n)))
+    print(json.dumps({"latency_ns": lats, "received": [len(l) for l in lats],
+                      "dropped": [s.dropped for s in stats]}))
+
+asyncio.run(main())
+"""
+
+
+def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) -> dict:
+    duration = 0.3 if benchmark.disabled else 10.0
+    warmup = 1.0 if benchmark.disabled else 2.0
+    server = FrameServer(ServerOptions(port=0), codec=FrameCodec(FEATURES, STAGES)).start()
+    stop = threading.Event()
+    published = [0]
+
+    def capture_loop():                     # stands in for the daemon: 60 fps, never waits for anyone
+        period, next_t, i = 1.0 / fps, time.monotonic(), 0
+        frames = [realistic_frame(k) for k in range(64)]
+        while not stop.is_set():
+            f = frames[i % 64]
+            f.frame_id, f.t_published_ns = i, 0
+            server.publish(f)
+            i += 1
+            next_t += period
+            stop.wait(max(0.0, next_t - time.monotonic()))
+        published[0] = i
+
+    def run() -> dict:
+        per = [n_subscribers // processes + (k < n_subscribers % processes) for k in range(processes)]
+        procs = [subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(server.port), str(n), str(warmup),
+                                   str(duration)], stdout=subprocess.PIPE, text=True) for n in per]
+        t = threading.Thread(target=capture_loop)
+        t.start()
+        try:
+            outs = [json.loads(p.communicate(timeout=duration + warmup + 120)[0]) for p in procs]
+        finally:
+            stop.set()
+            t.join()
+        return {"latency_ns": [x for o in outs for x in o["latency_ns"]],
+                "dropped": [x for o in outs for x in o["dropped"]]}
+
+    try:
+        result = benchmark.pedantic(run, rounds=1, iterations=1)
+    finally:
+        server.close()
+    all_lat = np.concatenate([np.asarray(l, np.float64) for l in result["latency_ns"]]) / 1e3
+    received = [len(l) for l in result["latency_ns"]]
+    summary = {"subscribers": n_subscribers, "fps": fps, "duration_s": duration,
+               "p50_us": float(np.percentile(all_lat, 50)), "p99_us": float(np.percentile(all_lat, 99)),
+               "max_us": float(all_lat.max()), "frames_per_subscriber_min": min(received),
+               "frames_expected_per_subscriber": int(duration * fps), "dropped_total": int(sum(result["dropped"]))}
+    benchmark.extra_info.update(summary)
+    print(json.dumps(summary))
+    assert len(received) == n_subscribers and min(received) > 0
+    return summary
+
+
+def test_bench_fanout_16_subscribers_60fps(benchmark):
+    _fanout(benchmark, 16, processes=2)
+
+
+def test_bench_fanout_128_subscribers_60fps(benchmark):
+    _fanout(benchmark, 128, processes=4)
