@@ -88,7 +88,7 @@ class WebView:
             self._cond.notify_all()
 
     def update(self, frame: Frame, clock_offset_ns: int = 0) -> None:
-        if getattr(frame, "t_received_ns", None) is None:   # not from the client library
+        if not getattr(frame, "t_received_ns", 0):   # not from the client library
             frame.t_received_ns = time.monotonic_ns()
         data = frame_json(frame, clock_offset_ns)
         data.pop("confidence", None)   # the page does not use it
