@@ -60,6 +60,7 @@ class BenchOptions:
     peers_video: str | None = None
     peers_frames: int | None = None
     peers_python: str | None = None
+    peers_model: str | None = None           # our landmark model for --peers (default: packaged)
 
 
 # --- subscribers (worker processes) -----------------------------------------------------------
@@ -404,7 +405,7 @@ def default_peers_video() -> str | None:
     return str(clip) if clip.is_file() else None
 
 
-def run_peers(video: str, frames: int | None, peers_python: str | None) -> dict:
+def run_peers(video: str, frames: int | None, peers_python: str | None, model: str | None = None) -> dict:
     """Our pipeline and each peer on the same clip, one after the other, each pinned to one core."""
     py_peers = Path(peers_python) if peers_python else default_peers_python()
     results = {}
@@ -415,7 +416,8 @@ def run_peers(video: str, frames: int | None, peers_python: str | None) -> dict:
                              "(make bench-peers sets it up)"}
             continue
         cmd = [python, bench_peers.__file__, "--pipeline", name, "--video", video,
-               *(["--frames", str(frames)] if frames else [])]
+               *(["--frames", str(frames)] if frames else []),
+               *(["--model", model] if model and name == "facemocap" else [])]
         log.info("timing %s on %s", name, video)
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
         try:
@@ -468,7 +470,7 @@ def run_bench(opts: BenchOptions) -> dict:
         if video is None:
             report["peers"] = {"error": "no video given (--peers-video) and no ../shared clip found"}
         else:
-            report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python)
+            report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python, opts.peers_model)
     daemon = None
     try:
         if opts.connect:
@@ -530,6 +532,13 @@ def format_table(report: dict) -> str:
                     lines.append(f"  {name:<20} p50 {r['ms']['p50']:7.2f} ms  p99 {r['ms']['p99']:7.2f} ms  "
                                  f"face {r['face_frames']}/{r['frames']}  ({r['version']}, {r['pinned']})"
                                  + (f"  facemocap is {ratio:.1f}x faster" if ratio else ""))
+                    if r.get("degraded"):
+                        lines.append(f"  {'':<20} ! DEGRADED, not comparable: {r['degraded']}")
+                    elif (r.get("model") or {}).get("placeholder"):
+                        lines.append(f"  {'':<20} ! PLACEHOLDER model, not comparable")
+                    if r.get("stages_ms_p50"):
+                        lines.append(f"  {'':<20} stages p50: " + ", ".join(
+                            f"{k} {v:.2f}" for k, v in r["stages_ms_p50"].items()))
                 else:
                     lines.append(f"  {name:<20} not measured: {r['reason']}")
     return "\n".join(lines)
@@ -567,7 +576,7 @@ def options_from_args(a: argparse.Namespace) -> BenchOptions:
                         scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
                         warmup_s=a.warmup, connect=a.connect, daemon_pid=a.daemon_pid,
                         serve_args=a.serve_arg, peers=a.peers, peers_video=a.peers_video,
-                        peers_frames=a.peers_frames, peers_python=a.peers_python)
+                        peers_frames=a.peers_frames, peers_python=a.peers_python, peers_model=a.peers_model)
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
@@ -604,5 +613,6 @@ def register(sub) -> None:
     p.add_argument("--peers-video", help="clip for --peers (default: ../shared/data/videos/d3.mp4)")
     p.add_argument("--peers-frames", type=int, help="at most this many frames of the clip")
     p.add_argument("--peers-python", help="python of the peers' venv (default: .venv-peers)")
+    p.add_argument("--peers-model", help="our landmark model for --peers (default: the packaged one)")
     p.add_argument("--json", metavar="FILE", help="write every figure and the machine's description")
     p.set_defaults(func=_cmd_bench)

@@ -93,16 +93,26 @@ def time_per_frame(process: Callable[[np.ndarray, int], bool], frames: Iterator[
 
 # --- the pipelines --------------------------------------------------------------------------
 
-def facemocap_pipeline() -> tuple[Callable[[np.ndarray, int], bool], str]:
+def facemocap_pipeline(model_path: str | None = None) -> tuple[Callable[[np.ndarray, int], bool], str, Callable]:
     from facemocap import __version__
-    from facemocap.server.pipeline import Pipeline
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
 
-    pipeline = Pipeline()
+    pipeline = Pipeline(PipelineOptions(model_path=model_path, threads=1))
+    stages: dict[str, list[float]] = {}
 
     def process(image: np.ndarray, t_ns: int) -> bool:
-        return pipeline.process(image, t_ns).face
+        frame = pipeline.process(image, t_ns)
+        for name, ms in frame.timings_ms.items():
+            stages.setdefault(name, []).append(ms)
+        return frame.face
 
-    return process, __version__
+    def details() -> dict:   # what was measured: the model, degraded or not, and each stage
+        model = pipeline.model.info.describe() if pipeline.model is not None else None
+        return {"model": model, "degraded": pipeline.degraded_reason,
+                "stages_ms_p50": {k: float(np.median(v[WARMUP_FRAMES:] or v)) for k, v in stages.items()},
+                "counters": dict(pipeline.counters)}
+
+    return process, f"facemocap {__version__}", details
 
 
 # The seed's 3D model points (mm) for landmarks 30, 8, 36, 45, 1, 15 (shared notes: openvhead-bridge).
@@ -111,7 +121,7 @@ SEED_MODEL_POINTS = np.array([(0, 0, 0), (0, -330, -65), (-225, 170, -135), (225
                               (-349, 85, -300), (349, 85, -300)], np.float64)
 
 
-def dlib_seed_pipeline() -> tuple[Callable[[np.ndarray, int], bool], str]:
+def dlib_seed_pipeline(model_path: str | None = None) -> tuple[Callable[[np.ndarray, int], bool], str, Callable]:
     """The seed's tracker: dlib HOG on CLAHE gray every frame, 68-point model, Kalman (F=H=I, Q=1,
     R=10) + 5-frame mean for the pose points, six-point PnP (its DLS is EPnP), OpenVHead features."""
     import dlib
@@ -150,10 +160,10 @@ def dlib_seed_pipeline() -> tuple[Callable[[np.ndarray, int], bool], str]:
              1.27 * (d(51, 57) / d_ref - 0.13) + 0.02, d(60, 64) / d_ref)
         return True
 
-    return process, f"dlib {dlib.__version__}"
+    return process, f"dlib {dlib.__version__}", dict
 
 
-def mediapipe_facemesh_pipeline() -> tuple[Callable[[np.ndarray, int], bool], str]:
+def mediapipe_facemesh_pipeline(model_path: str | None = None) -> tuple[Callable[[np.ndarray, int], bool], str, Callable]:
     """MediaPipe's legacy face mesh (468 points, tracking mode), as a video app would use it."""
     import mediapipe as mp
 
@@ -163,7 +173,7 @@ def mediapipe_facemesh_pipeline() -> tuple[Callable[[np.ndarray, int], bool], st
     def process(image: np.ndarray, t_ns: int) -> bool:
         return mesh.process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)).multi_face_landmarks is not None
 
-    return process, f"mediapipe {mp.__version__}"
+    return process, f"mediapipe {mp.__version__}", dict
 
 
 PIPELINES = {"facemocap": facemocap_pipeline, "dlib-seed": dlib_seed_pipeline,
@@ -176,12 +186,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pipeline", choices=sorted(PIPELINES), required=True)
     ap.add_argument("--video", required=True)
     ap.add_argument("--frames", type=int, default=None, help="at most this many frames")
+    ap.add_argument("--model", default=None, help="facemocap only: landmark model (default: the packaged one)")
     args = ap.parse_args(argv)
     result = {"pipeline": args.pipeline, "video": args.video, "size": list(SIZE)}
     try:
         result["pinned"] = pin_to_one_core()
-        process, result["version"] = PIPELINES[args.pipeline]()
+        process, result["version"], details = PIPELINES[args.pipeline](args.model)
         result.update(time_per_frame(process, clip_frames(args.video, args.frames)))
+        result.update(details())
         result["available"] = True
     except ImportError as e:
         result.update(available=False, reason=f"not installed: {e}")
