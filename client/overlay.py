@@ -25,6 +25,7 @@ LANDMARK_COLOR = (0, 215, 255)
 LOW_CONFIDENCE_COLOR = (60, 60, 255)
 CONTOUR_COLOR = (0, 150, 190)
 AXIS_COLORS = ((0, 0, 255), (0, 200, 0), (255, 80, 0))
+BOX_COLOR = (200, 200, 200)
 BAR_COLOR = (80, 200, 80)
 TEXT_COLOR = (255, 255, 255)
 EVENT_COLOR = (0, 255, 255)
@@ -61,6 +62,7 @@ def default_bar_features(names: Iterable[str], limit: int = 12) -> list[str]:
 
 @dataclass
 class OverlayOptions:
+    box: bool = True
     landmarks: bool = True
     pose_axes: bool = True
     feature_bars: bool = True
@@ -148,6 +150,8 @@ def draw_status(image: np.ndarray, frame: Frame) -> None:
     parts = [f"#{frame.frame_id}"]
     if not frame.face:
         parts.append("no face")
+    elif frame.landmarks is None:
+        parts.append("face box only (no landmarks)")
     elif frame.pose is not None:
         yaw, pitch, roll = frame.pose.euler_deg
         parts.append(f"yaw {yaw:+.1f}  pitch {pitch:+.1f}  roll {roll:+.1f}")
@@ -165,6 +169,10 @@ def draw_overlay(image: np.ndarray, frame: Frame, options: OverlayOptions | None
     """Draw everything the frame carries onto ``image`` (BGR uint8, modified in place; returned)."""
     opt = options or OverlayOptions()
     sx, sy = _scale(image, frame)
+    if opt.box and frame.face and frame.box is not None:
+        x0, y0, x1, y1 = frame.box
+        cv2.rectangle(image, (round(x0 * sx), round(y0 * sy)), (round(x1 * sx), round(y1 * sy)), BOX_COLOR, 1,
+                      cv2.LINE_AA)
     if frame.face and frame.landmarks is not None:
         if opt.landmarks:
             draw_landmarks(image, frame.landmarks, frame.confidence, (sx, sy))

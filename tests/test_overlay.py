@@ -103,6 +103,13 @@ def test_feature_bars_fill_by_value():
     assert cols.max() - cols.min() > 100       # a full bar
 
 
+def test_face_box_without_landmarks_is_drawn_and_said():
+    img = np.zeros((480, 640, 3), np.uint8)
+    f = Frame(frame_id=1, t_capture_ns=0, face=True, image_size=(640, 480), box=(100.0, 100.0, 300.0, 340.0))
+    draw_overlay(img, f, OverlayOptions(feature_bars=False))
+    assert img[100, 200].max() > 150 and img[340, 200].max() > 150 and img[220, 200].max() == 0
+
+
 def test_no_face_frame_draws_only_status():
     img = np.zeros((480, 640, 3), np.uint8)
     draw_overlay(img, Frame(frame_id=9, t_capture_ns=0, face=False, image_size=(640, 480)))

@@ -58,3 +58,17 @@ def test_render_draws_every_frame_and_writes_a_contact_sheet(tmp_path):
 def test_render_cli_reports_a_missing_video(tmp_path, capsys):
     assert main(["render", str(tmp_path / "nope.mp4"), "--out", str(tmp_path / "o.mp4")]) == 1
     assert "cannot open video" in capsys.readouterr().err
+
+
+@pytest.mark.shared
+def test_render_a_real_clip_with_the_product_pipeline(shared_data, tmp_path):
+    """The default processor is the capture pipeline: a real frontal face is found in the frames."""
+    cap = cv2.VideoCapture(str(shared_data / "videos" / "d18.mp4"))
+    clip = cv2.VideoWriter(str(tmp_path / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (480, 480))
+    for _ in range(20):
+        ok, img = cap.read()
+        assert ok
+        clip.write(img)
+    clip.release()
+    summary = render_video(tmp_path / "clip.mp4", tmp_path / "out.mp4", progress=False)
+    assert summary.frames == 20 and summary.faces >= 18
