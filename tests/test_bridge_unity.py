@@ -546,6 +546,8 @@ def test_daemon_to_bridge_to_unity_with_several_bridges_at_once(daemon, unity):
     a, b = stop_a(), stop_b()
     assert not vmc.is_alive() and all(g.startswith(b"#bundle\0") for g in datagrams)
     for server, stats in ((seed_unity, a), (filtered_unity, b)):
+        server.wait_reads(stats.sent, timeout=5)        # the last message may still be in flight
+        time.sleep(0.05)
         assert len(server.reads) >= 60 and len(server.reads) == stats.sent   # one read per message
         for read in server.reads:
             assert_plausible(parse_like_unity(read))
