@@ -351,6 +351,9 @@ class FrameServer:
         self._published = self._overruns = self._encode_errors = 0
         self._protocol_errors = self._connections_total = 0
         self._preview_subs = 0
+        # Recent per-frame timings (µs) for stats(): publish() → fan-out start, and the fan-out itself.
+        self._handoff_us: deque[float] = deque(maxlen=1024)
+        self._fanout_us: deque[float] = deque(maxlen=1024)
         self._janitor: asyncio.Task | None = None
         self.port: int = 0
 
@@ -478,6 +481,7 @@ class FrameServer:
         return {"connections": len(self._conns), "connections_total": self._connections_total,
                 "published": self._published, "publish_overruns": self._overruns,
                 "encode_errors": self._encode_errors, "protocol_errors": self._protocol_errors,
+                "handoff_us": _percentiles(self._handoff_us), "fanout_us": _percentiles(self._fanout_us),
                 "subscriptions": [s.stats() for s in subs]}
 
     # -- loop thread --
@@ -498,6 +502,12 @@ class FrameServer:
         self._published += 1
         if not self._subs:
             return
+        t0 = time.monotonic_ns()
+        self._handoff_us.append((t0 - frame.t_published_ns) / 1e3)
+        self._send_to_subscribers(frame)
+        self._fanout_us.append((time.monotonic_ns() - t0) / 1e3)
+
+    def _send_to_subscribers(self, frame: Frame) -> None:
         try:
             wire = self.codec.to_wire(frame)
         except (ValueError, TypeError) as e:
@@ -688,6 +698,14 @@ class FrameServer:
 
 def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _percentiles(values: deque[float]) -> dict[str, float] | None:
+    v = sorted(list(values))
+    if not v:
+        return None
+    return {"p50": round(v[len(v) // 2], 1), "p99": round(v[min(len(v) - 1, int(len(v) * 0.99))], 1),
+            "max": round(v[-1], 1), "n": len(v)}
 
 
 def _encode_selection(wire: list[Any], fields: frozenset[str] | None, preview: bool) -> bytes:

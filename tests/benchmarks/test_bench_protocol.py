@@ -151,6 +151,7 @@ def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) ->
 
     try:
         result = benchmark.pedantic(run, rounds=1, iterations=1)
+        transport = server.stats()
     finally:
         server.close()
     all_lat = np.concatenate([np.asarray(l, np.float64) for l in result["latency_ns"]]) / 1e3
@@ -158,7 +159,10 @@ def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) ->
     summary = {"subscribers": n_subscribers, "fps": fps, "duration_s": duration,
                "p50_us": float(np.percentile(all_lat, 50)), "p99_us": float(np.percentile(all_lat, 99)),
                "max_us": float(all_lat.max()), "frames_per_subscriber_min": min(received),
-               "frames_expected_per_subscriber": int(duration * fps), "dropped_total": int(sum(result["dropped"]))}
+               "frames_expected_per_subscriber": int(duration * fps), "dropped_total": int(sum(result["dropped"])),
+               # the server's side: publish() → fan-out start, and one frame's fan-out to everyone (µs)
+               "server_handoff_us": transport["handoff_us"], "server_fanout_us": transport["fanout_us"],
+               "publish_overruns": transport["publish_overruns"]}
     benchmark.extra_info.update(summary)
     print(json.dumps(summary))
     assert len(received) == n_subscribers and min(received) > 0
