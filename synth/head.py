@@ -336,7 +336,7 @@ class HeadShape:
         xs = self.mouth_xs
         line = np.where(ax <= xs, self.slit_y(np.minimum(ax, xs)),
                         self.slit_y(xs) - 0.9 * (ax - xs))
-        band = np.maximum(ax - xs, 0) * 0.6 + 1e-4
+        band = np.where(ax > xs, 0.1 + 0.6 * (ax - xs), 1e-4)
         line = np.maximum(line, HINGE[1] + 0.1)
         return smoothstep(-1.0, 1.0, (y - line) / band)
 
@@ -346,7 +346,8 @@ class HeadShape:
         ax = np.abs(x)
         side = np.where(x >= 0, 1.0, -1.0)
         my = self.mouth_y
-        mouth = (ax < 0.9) & (y > my - 0.45) & (y < my + 0.5)
+        # Wide enough that every field below is negligible at the mask's edge (no creases).
+        mouth = (ax < 1.05) & (y > -0.2) & (y < my + 0.65)
         if np.any(mouth) and (e.smile or e.pucker or e.lip_part):
             xm, ym, sm_side = x[mouth], y[mouth], side[mouth]
             d = np.zeros(xm.shape + (3,))
@@ -367,7 +368,7 @@ class HeadShape:
                 gl = _gauss(xm, 0.28, ym - my, 0.12)
                 d[..., 1] += e.lip_part * gl * (0.045 * wj - 0.025 * (1 - wj))
             out[mouth] += d
-        brows = (y < 0.05) & (y > -0.6) & (ax < 0.95)
+        brows = (y < 0.05) & (y > -0.9) & (ax < 1.05)
         if np.any(brows) and (e.brow_left or e.brow_right or e.brow_frown):
             xb, yb, sb = x[brows], y[brows], side[brows]
             above = smoothstep(-0.02, -0.12, yb)

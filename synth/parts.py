@@ -30,6 +30,35 @@ def _noise(rng, shape, cells, smooth=True):
     return cv2.resize(g, (w, h), interpolation=cv2.INTER_CUBIC if smooth else cv2.INTER_LINEAR)
 
 
+_BANK: dict[str, np.ndarray] = {}
+_BANK_SIZE = 1024
+
+
+def _bank(name: str, shape, rng) -> np.ndarray:
+    """A random window of a fixed noise texture (made once per process, seeded): per-render noise
+    without generating a fresh field every time. 'pores' is fine blurred noise, 'grain' white noise,
+    'strands' noise stretched along the rows (hair running down the head), 'uniform' in [0, 1)."""
+    if name not in _BANK:
+        g = np.random.default_rng(1234 + len(name))
+        n = g.standard_normal((_BANK_SIZE, _BANK_SIZE)).astype(np.float32)
+        if name == "pores":
+            n = cv2.GaussianBlur(n, (0, 0), 0.8, borderType=cv2.BORDER_REFLECT)
+        elif name == "strands":
+            n = cv2.GaussianBlur(n, (0, 0), sigmaX=0.6, sigmaY=4.0, borderType=cv2.BORDER_REFLECT)
+        elif name == "uniform":
+            n = g.random((_BANK_SIZE, _BANK_SIZE), dtype=np.float32)
+        if name != "uniform":
+            n /= n.std()
+        _BANK[name] = n
+    tex = _BANK[name]
+    h, w = shape
+    if h > _BANK_SIZE or w > _BANK_SIZE:
+        tex = np.pad(tex, ((0, max(0, h - _BANK_SIZE)), (0, max(0, w - _BANK_SIZE))), mode="wrap")
+    r0 = int(rng.integers(0, tex.shape[0] - h + 1))
+    c0 = int(rng.integers(0, tex.shape[1] - w + 1))
+    return tex[r0:r0 + h, c0:c0 + w]
+
+
 def _blend(tex, sel, color, amount):
     """tex[sel] = lerp(tex[sel], color, amount) where amount is an array over sel."""
     a = np.clip(amount, 0, 1)[..., None]
@@ -50,8 +79,23 @@ def _upsample(a, shape):
     return cv2.resize(np.ascontiguousarray(a, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
+def _alpha_by_arc_length(head: HeadShape, step: float):
+    """Section angles spaced evenly along the longest meridian (so that no band of rows is sparse),
+    and the largest arc length per radian of theta over all sections."""
+    a = np.linspace(0.0, np.pi, 720)
+    y = head.y_of_alpha(a)
+    w, zc, d = head.sections(y, np.sin(a))
+    seg = np.zeros(len(a) - 1)
+    for t in np.radians([0, 30, 60, 90, 120, 150, 180]):
+        p = np.stack([w * np.sin(t), y, zc - d * np.cos(t)], -1)
+        seg = np.maximum(seg, np.linalg.norm(np.diff(p, axis=0), axis=1))
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    n = int(np.ceil(s[-1] * 1.1 / step)) + 1       # 1.1: the facial relief lengthens the front meridian
+    return np.interp(np.linspace(0.0, s[-1], n), s, a), float(np.max(np.maximum(w, d)))
+
+
 def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: float, rng,
-                 cam_pos: np.ndarray) -> tuple[Samples, dict]:
+                 cam_pos: np.ndarray) -> list[Samples]:
     """Skin and hair of the head as an (alpha, theta) grid around the visible longitude theta_c.
 
     Geometry, expression and texture are computed on a grid twice as coarse as the splat needs and
@@ -59,9 +103,9 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     eye apertures, back faces) are decided at the fine resolution."""
     half_range = np.radians(112)
     coarse = 2.0 * spacing
-    n_theta = int(np.ceil(2 * half_range * 1.12 / coarse))
-    n_alpha = int(np.ceil(np.pi * head._half * 1.05 / coarse))
-    alpha = np.linspace(0.0, np.pi, n_alpha)
+    alpha, girth = _alpha_by_arc_length(head, coarse)
+    n_alpha = len(alpha)
+    n_theta = int(np.ceil(2 * half_range * girth * 1.05 / coarse))
     theta = theta_c + np.linspace(-half_range, half_range, n_theta)
     y_rows = head.y_of_alpha(alpha)
     env = np.sin(alpha)
@@ -97,21 +141,41 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     normals = _grid_normals(p)
     albedo, gloss = paint_head(head, e, look, x, y, theta_deg, hair, rng)
 
-    # Up to the splat resolution.
-    fine = (2 * n_alpha, 2 * n_theta)
-    pf = _upsample(p, fine).reshape(-1, 3)
-    nf = _upsample(normals, fine).reshape(-1, 3)
-    af = _upsample(albedo, fine).reshape(-1, 3)
-    scal = _upsample(np.stack([x, wj, gloss, np.zeros_like(x)], -1), fine)
-    xf, wf, gf = scal[..., 0], scal[..., 1], scal[..., 2]
-    src = (np.arange(fine[0]) + 0.5) / 2 - 0.5
-    yr = np.interp(src, np.arange(n_alpha), y_rows).astype(np.float32)
-    yf = np.broadcast_to(yr[:, None], xf.shape)
-    keep = np.ones(xf.shape, bool)
-    # Rows near the crown are shorter: thin their columns so the density stays even.
-    env_f = np.interp(src, np.arange(n_alpha), env)
-    k = np.clip(np.floor(0.9 / np.maximum(env_f, 1e-3)), 1, 16).astype(np.int32)
-    keep &= (np.arange(fine[1])[None, :] % k[:, None]) == 0
+    # Only the part of the grid that faces the camera (with a margin) goes up to the splat resolution.
+    facing = np.einsum("ijk,ijk->ij", normals, cam_pos - p) > 0
+    rr, cc = np.flatnonzero(facing.any(axis=1)), np.flatnonzero(facing.any(axis=0))
+    if not len(rr):
+        return []
+    r0, r1 = max(rr[0] - 1, 0), min(rr[-1] + 2, n_alpha)
+    c0, c1 = max(cc[0] - 1, 0), min(cc[-1] + 2, n_theta)
+    crop = np.s_[r0:r1, c0:c1]
+    p, normals, albedo, x, wj, gloss, facing = (a[crop] for a in (p, normals, albedo, x, wj, gloss, facing))
+    maps = np.ascontiguousarray(np.concatenate([normals, albedo, gloss[..., None]], -1), np.float32)
+    y_rows = y_rows[r0:r1]
+    girth = np.maximum(w, d)[r0:r1] / np.maximum(w, d).max()   # arc length per radian of theta, per row
+    n_alpha, n_theta = r1 - r0, c1 - c0
+    # Facing cells, grown by one so that the silhouette is not cut.
+    facing = cv2.dilate(facing.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    out = [_fine_samples(head, e, p, x, wj, y_rows, girth, facing, maps, 2)]
+    out.append(_stretch_patch(head, e, p, x, wj, y_rows, facing, maps, spacing))
+    return [o for o in out if o is not None]
+
+
+def _fine_samples(head, e, p, x, wj, y_rows, girth, facing, maps, factor):
+    """Upsample a coarse block by `factor`, drop what must not be drawn (lip slit, eye apertures,
+    back faces), and return the samples with their positions in the coarse attribute map."""
+    rows_c, cols_c = x.shape
+    fine = (factor * rows_c, factor * cols_c)
+    pf = _upsample(p, fine)
+    xw = _upsample(np.stack([x, wj], -1), fine)
+    xf, wf = xw[..., 0], xw[..., 1]
+    src = (np.arange(fine[0]) + 0.5) / factor - 0.5
+    yr = np.interp(src, np.arange(rows_c), y_rows).astype(np.float32)
+    keep = np.repeat(np.repeat(facing, factor, axis=0), factor, axis=1)
+    if girth is not None:
+        # Rows near the crown are shorter: thin their columns so the density stays even.
+        k = np.clip(np.floor(0.9 / np.maximum(np.interp(src, np.arange(rows_c), girth), 1e-3)), 1, 16).astype(np.int32)
+        keep &= (np.arange(fine[1])[None, :] % k[:, None]) == 0
     # Lip slit: samples interpolated across the opening belong to neither lip.
     if e.jaw_open > 0 or e.lip_part > 0:
         r = np.flatnonzero(np.abs(yr - head.mouth_y) < 0.08)
@@ -122,7 +186,8 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     r = np.flatnonzero(np.abs(yr) < 0.2)
     if len(r):
         b = np.s_[r[0]:r[-1] + 1]
-        xb, yb, kb = xf[b], yf[b], keep[b]
+        xb, kb = xf[b], keep[b]
+        yb = np.broadcast_to(yr[b][:, None], xb.shape)
         for s, openness in ((-1, e.eye_open_left), (1, e.eye_open_right)):
             t = head.eye_t(s, xb)
             inside = (t > 0) & (t < 1)
@@ -131,10 +196,35 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
                 yi = yb[inside]
                 kb[inside] &= ~((yi > up) & (yi < lo))
         keep[b] = kb
-    keep = keep.ravel()
-    keep &= np.einsum("ij,ij->i", nf, cam_pos.astype(np.float32) - pf) > 0    # back faces
-    info = {"hair": hair}
-    return Samples(pf[keep], nf[keep], af[keep], gf.ravel()[keep]), info
+    idx = np.flatnonzero(keep.ravel())
+    if not len(idx):
+        return None
+    r, c = np.divmod(idx, fine[1])
+    coords = np.stack([(c + 0.5) / factor - 0.5, (r + 0.5) / factor - 0.5], -1).astype(np.float32)
+    return Samples(pf.reshape(-1, 3)[idx], maps=maps, coords=coords)
+
+
+def _stretch_patch(head, e, p, x, wj, y_rows, facing, maps, spacing):
+    """Where the expression or the relief stretched the coarse grid (the cheeks beside an open
+    mouth, the sides of the nose), two fine samples per coarse step are not enough: resample the
+    stretched cells as densely as they need (up to 5 per step), so that the skin stays closed."""
+    dr = np.linalg.norm(np.diff(p, axis=0), axis=-1)
+    dc = np.linalg.norm(np.diff(p, axis=1), axis=-1)
+    step = np.zeros(x.shape)
+    step[:-1] = dr
+    step[1:] = np.maximum(step[1:], dr)
+    step[:, :-1] = np.maximum(step[:, :-1], dc)
+    step[:, 1:] = np.maximum(step[:, 1:], dc)
+    need = (step > 2.2 * spacing) & facing
+    if not need.any():
+        return None
+    rows, cols = np.flatnonzero(need.any(axis=1)), np.flatnonzero(need.any(axis=0))
+    blk = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
+    factor = int(np.clip(np.ceil(step[need].max() / spacing), 3, 5))
+    s = _fine_samples(head, e, p[blk], x[blk], wj[blk], y_rows[rows[0]:rows[-1] + 1], None, need[blk], maps, factor)
+    if s is not None:
+        s.coords += np.array([cols[0], rows[0]], np.float32)
+    return s
 
 
 def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng):
@@ -145,10 +235,10 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
     tex[:] = skin
     # Low-frequency blotches and fine pores.
     low = _noise(rng, shape, 10) * 0.06 * look.skin_detail
-    fine = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), 0.8) * 0.05 * look.skin_detail
+    fine = _bank("pores", shape, rng) * 0.04 * look.skin_detail
     tex *= (1 + low + fine)[..., None]
     if look.freckles > 0:
-        spots = (rng.random(shape) < 0.004 * look.freckles).astype(np.float32)
+        spots = (_bank("uniform", shape, rng) < 0.004 * look.freckles).astype(np.float32)
         spots = cv2.GaussianBlur(spots, (0, 0), 1.0) * 3
         face = np.exp(-((x / 0.5) ** 2 + ((y - 0.35) / 0.35) ** 2))
         tex *= (1 - 0.35 * np.clip(spots * face, 0, 1))[..., None]
@@ -222,7 +312,7 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         on_lip = (y > up - 0.01) & (y < lo + 0.01) & (ax < head.mouth_xc)
         fh[on_lip] = 0
         fh *= front
-        grain = np.clip(0.6 + 0.6 * rng.standard_normal(shape).astype(np.float32), 0, 1)
+        grain = np.clip(0.6 + 0.4 * _bank("pores", shape, rng), 0, 1)
         amount = fh * grain * (0.45 if look.facial_hair == "stubble" else 0.9)
         sel = amount > 0.01
         _blend(tex, sel, look.hair_color, amount[sel])
@@ -230,8 +320,7 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
     gloss = np.full(shape, 0.5, np.float32)
     sel = hair > 0.01
     if np.any(sel):
-        strands = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), sigmaX=0.6, sigmaY=4.0)
-        strands = strands / (strands.std() + 1e-6)
+        strands = _bank("strands", shape, rng)
         hc = np.asarray(look.hair_color, np.float32)
         hair_tex = hc[None, None] * (1 + 0.25 * strands[..., None] + 0.15 * _noise(rng, shape, 6)[..., None])
         a = hair[..., None]
@@ -291,14 +380,13 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
     my = head.mouth_y
     zs = float(head._static_z(np.array([0.0]), np.array([my]))[0])
     out = []
-    # Back wall: dark red, darker further down (in shadow); its lower part follows the jaw so that it
-    # stays inside the head.
+    # Back wall: dark red, darker further down (in shadow). It is only drawn through the opening
+    # between the lips (see raster.shade), so it can be large and static.
     angle = e.jaw_open * JAW_MAX_ANGLE
-    n = max(4, int(np.ceil(0.7 / spacing)))
-    wx, wy = np.meshgrid(np.linspace(-0.26, 0.26, n), np.linspace(my - 0.2, my + 0.42, n))
+    n = max(4, int(np.ceil(0.9 / spacing)))
+    wx, wy = np.meshgrid(np.linspace(-0.45, 0.45, n), np.linspace(my - 0.25, my + 0.75, n))
     wp = np.stack([wx.ravel(), wy.ravel(), np.full(wx.size, zs + 0.30)], -1)
     shade = 0.55 * (1 - 0.6 * smoothstep(my - 0.1, my + 0.4, wp[:, 1]))
-    wp = rotate_jaw(wp, angle * smoothstep(my - 0.02, my + 0.3, wp[:, 1]))
     wc = np.asarray(look.mouth_color, np.float32)[None] * shade[:, None]
     out.append(Samples(wp, np.tile([0, 0, -1.0], (len(wp), 1)), wc, np.zeros(len(wp))))
     mw = head.mouth_xc / 0.327
@@ -341,25 +429,23 @@ def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
     yc = 0.30 * fl
     w, zc, _ = head.sections(np.array([yc]))
     radii = np.array([0.07, 0.32 * fl ** 0.5, 0.19])
-    spacing = spacing * 1.4                       # a small detail: a coarser grid is enough
     n_u = max(12, int(np.ceil(2 * np.pi * radii[1] / spacing)))
     n_v = max(4, int(np.ceil(np.pi / 2 * radii[2] / spacing)))
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n_u, endpoint=False), np.linspace(0.0, np.pi / 2, n_v))
     for s in (-1, 1):
         # Points of an ellipsoid: x along the head's side (thin), y up/down (long), z front/back.
         d = np.stack([s * np.sin(v), np.cos(u) * np.cos(v), np.sin(u) * np.cos(v)], -1).reshape(-1, 3)
-        c = np.array([s * (w[0] + 0.03), yc, zc[0] + 0.14])
+        c = np.array([s * (w[0] + 0.045), yc, zc[0] + 0.14])
         p = c + d * radii
         n = _unit(d / radii)
-        # Tilt the ear backward a little.
-        tilt = np.radians(12)
+        # Tilt the ear backward a little (about its own centre, which is outside the head).
+        tilt = np.radians(8)
         rot = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
         p = c + (p - c) @ rot.T
         n = n @ rot.T
         col = np.tile(np.asarray(look.skin, np.float32) * np.array([0.93, 0.93, 1.03]), (len(p), 1))
         outer = d[:, 0] * s > 0.3
-        concha = outer & (np.hypot(d[:, 1], d[:, 2]) < 0.55)
-        col[concha] *= 0.6
+        col *= (1 - 0.35 * outer * smoothstep(0.75, 0.35, np.hypot(d[:, 1], d[:, 2])))[:, None]   # concha
         out.append(Samples(p, n, col, np.full(len(p), 0.4)))
     return out
 
@@ -367,7 +453,7 @@ def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
 def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray) -> list[Samples]:
     """Neck and shoulders (front half), down to y_max (head coordinates)."""
     out = []
-    y0 = 0.55
+    y0 = 0.85                                     # starts inside the head, below the jaw's reach
     y1 = min(y_max, 5.0)
     if y1 <= y0:
         return out

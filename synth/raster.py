@@ -16,17 +16,48 @@ import numpy as np
 
 @dataclass
 class Samples:
-    """Surface samples of one part, in head coordinates."""
+    """Surface samples of one part, in head coordinates.
 
-    points: np.ndarray     # (N, 3) float32
-    normals: np.ndarray    # (N, 3) float32, unit, outward
-    albedo: np.ndarray     # (N, 3) float32 BGR 0..1
-    gloss: np.ndarray      # (N,) float32 specular strength
+    Small parts carry their normals, albedo and gloss per sample. The head carries instead a coarse
+    attribute map (rows, cols, 7: normal xyz, albedo bgr, gloss) and each sample's position in it, so
+    that attributes are interpolated only for the samples that win a pixel."""
+
+    points: np.ndarray                  # (N, 3) float32
+    normals: np.ndarray | None = None   # (N, 3) float32, outward (need not be unit)
+    albedo: np.ndarray | None = None    # (N, 3) float32 BGR 0..1
+    gloss: np.ndarray | None = None     # (N,) float32 specular strength
+    maps: np.ndarray | None = None      # (rows, cols, 7) float32 attribute map
+    coords: np.ndarray | None = None    # (N, 2) float32 (col, row) into maps
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def select(self, idx: np.ndarray) -> "Samples":
+        if self.maps is not None:
+            return Samples(self.points[idx], maps=self.maps, coords=self.coords[idx])
+        return Samples(self.points[idx], self.normals[idx], self.albedo[idx], self.gloss[idx])
+
+    def attributes(self, idx: np.ndarray):
+        """(normals, albedo, gloss) of samples idx."""
+        if self.maps is None:
+            return self.normals[idx], self.albedo[idx], self.gloss[idx]
+        c = self.coords[idx]
+        k = len(c)
+        rows = -(-k // 1024)                              # remap wants both sides under 32767
+        grid = np.zeros((rows * 1024, 2), np.float32)
+        grid[:k] = c
+        a = cv2.remap(self.maps, grid.reshape(rows, 1024, 2), None, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE).reshape(-1, 7)[:k]
+        return a[:, :3], a[:, 3:6], a[:, 6]
 
     @staticmethod
     def concat(parts: list["Samples"]) -> "Samples":
+        """Concatenate parts that carry their attributes per sample."""
         parts = [p for p in parts if p is not None and len(p.points)]
-        return Samples(*(np.concatenate([getattr(p, f) for p in parts]).astype(np.float32)
+        if not parts:
+            return Samples(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
+                           np.zeros((0, 3), np.float32), np.zeros(0, np.float32))
+        return Samples(*(np.concatenate([np.asarray(getattr(p, f), np.float32).reshape(len(p), -1) for p in parts]).astype(np.float32)
                          for f in ("points", "normals", "albedo", "gloss")))
 
 
@@ -118,19 +149,51 @@ def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: n
     return np.clip(1.0 - (qo[:, 2] - nearest - bias) / (4.0 * res), 0.0, 1.0).astype(np.float32)
 
 
-def shade(samples: Samples, camera: Camera, light: Light, width: int, height: int):
-    """Render samples: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W))."""
-    pc = camera.to_camera(samples.points.astype(np.float32))
-    nc = samples.normals @ camera.rotation.T.astype(np.float32)
-    uv = camera.scale * pc[:, :2] / pc[:, 2:3] + np.asarray(camera.offset, np.float32)
-    owner = zbuffer(uv, pc[:, 2], width, height)
+def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height: int,
+          inside: list[Samples] | None = None, window: np.ndarray | None = None):
+    """Render the parts: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W)).
+
+    `inside` parts (the mouth's interior) are drawn only where `window` (uint8 (H, W)) is set, so
+    that nothing inside the head can poke through the skin elsewhere."""
+    offset = np.asarray(camera.offset, np.float32)
+    kept, pcs, uvs = [], [], []
+    for masked, group in ((False, parts), (True, inside or [])):
+        for part in group:
+            if part is None or not len(part):
+                continue
+            pc = camera.to_camera(part.points.astype(np.float32))
+            uv = camera.scale * pc[:, :2] / pc[:, 2:3] + offset
+            if masked:
+                ix = np.clip(np.rint(uv[:, 0]).astype(np.int32), 0, width - 1)
+                iy = np.clip(np.rint(uv[:, 1]).astype(np.int32), 0, height - 1)
+                sel = np.flatnonzero(window[iy, ix] > 0) if window is not None else np.zeros(0, np.int64)
+                part, pc, uv = part.select(sel), pc[sel], uv[sel]
+            kept.append(part)
+            pcs.append(pc)
+            uvs.append(uv)
+    image = np.zeros((height, width, 3), np.float32)
+    if not kept:
+        return image, np.zeros((height, width), np.float32)
+    pc = np.concatenate(pcs)
+    owner = zbuffer(np.concatenate(uvs), pc[:, 2], width, height)
     hit = owner >= 0
     idx = owner[hit]
-    p, n = pc[idx], nc[idx]
+    # Attributes of the winning samples, part by part.
+    n = np.empty((len(idx), 3), np.float32)
+    albedo = np.empty((len(idx), 3), np.float32)
+    gloss = np.empty(len(idx), np.float32)
+    start = 0
+    for part in kept:
+        sel = np.flatnonzero((idx >= start) & (idx < start + len(part)))
+        if len(sel):
+            n[sel], albedo[sel], gloss[sel] = part.attributes(idx[sel] - start)
+        start += len(part)
+    p = pc[idx]
+    n = n @ camera.rotation.T.astype(np.float32)
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
     view = -p / np.linalg.norm(p, axis=1, keepdims=True)
     n = np.where((np.sum(n * view, axis=1) < 0)[:, None], -n, n)    # seen from inside: flip
-    l = light.direction / np.linalg.norm(light.direction)
+    l = (light.direction / np.linalg.norm(light.direction)).astype(np.float32)
     ndl = n @ l
     diffuse = np.clip((ndl + 0.15) / 1.15, 0.0, None)              # slight wrap: skin scatters light
     if light.shadow > 0:
@@ -139,12 +202,11 @@ def shade(samples: Samples, camera: Camera, light: Light, width: int, height: in
     sky = 0.75 - 0.25 * n[:, 1]
     h = l + view
     h /= np.linalg.norm(h, axis=1, keepdims=True)
-    spec = np.clip(np.sum(n * h, axis=1), 0, 1) ** light.shininess * light.specular * samples.gloss[idx]
+    spec = np.clip(np.sum(n * h, axis=1), 0, 1) ** light.shininess * light.specular * gloss
     if light.shadow > 0:
         spec *= lit
-    col = samples.albedo[idx] * (light.ambient[None] * sky[:, None] + light.color[None] * diffuse[:, None])
-    col += spec[:, None] * light.color[None]
-    image = np.zeros((height, width, 3), np.float32)
+    col = albedo * (light.ambient[None].astype(np.float32) * sky[:, None] + light.color[None].astype(np.float32) * diffuse[:, None])
+    col += spec[:, None] * light.color[None].astype(np.float32)
     image[hit] = col
     return image, hit.astype(np.float32)
 

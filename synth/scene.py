@@ -105,9 +105,7 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     # Jaw: landmark marching along each point's candidate curve.
     th, yy = jaw_candidates(head)
     d = 1e-3
-    p0 = _surface(head, e, th, yy)
-    pt = _surface(head, e, th + d, yy)
-    py = _surface(head, e, th, yy + d)
+    p0, pt, py = _surface(head, e, np.stack([th, th + d, th]), np.stack([yy, yy, yy + d]))
     n = np.cross(py - p0, pt - p0)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     # The chin curve runs along y, so its cross product flips with theta's sign at 0: orient outward.
@@ -165,19 +163,19 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     cam.offset = (cx - scale * (lo[0] + hi[0]) / 2, cy - scale * (lo[1] + hi[1]) / 2)
     pts = cam.project(lm).astype(np.float32)
 
-    near = max(params.camera_distance - 1.3, 0.5)
-    spacing = 1.0 * near / scale                       # under a pixel between samples on the face
+    near = max(params.camera_distance - 1.0, 0.5)
+    spacing = 1.0 * near / scale                       # about a pixel between samples on the face
     theta_c = float(np.arctan2(cam_pos[0], -(cam_pos[2] - 0.1)))
     look = params.look
-    skin, hair_info = head_samples(head, e, look, theta_c, spacing, rng, cam_pos)
-    parts = [skin, *eye_samples(head, e, look, spacing), *mouth_samples(head, e, look, spacing),
-             *ear_samples(head, look, spacing)]
+    skin = head_samples(head, e, look, theta_c, spacing, rng, cam_pos)
+    parts = [*skin, *eye_samples(head, e, look, spacing), *ear_samples(head, look, spacing)]
+    interior = mouth_samples(head, e, look, spacing)
+    window = _mouth_window(head, e, cam, width, height) if interior else None
     # Body: only as far down as the image can show.
     y_bottom_img = _lowest_visible_y(cam, height)
-    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos)
-    samples = Samples.concat(parts)
+    parts += body_samples(head, look, spacing * 1.25, y_bottom_img, cam_pos)
     light = _light(params.lighting)
-    fg, cov = shade(samples, cam, light, width, height)
+    fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
 
     if background is None:
@@ -205,6 +203,22 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
         "landmarks_3d": lm.astype(np.float32),
     }
     return img, pts, info
+
+
+def _mouth_window(head: HeadShape, e: Expression, cam: Camera, width: int, height: int) -> np.ndarray:
+    """The opening between the lips in the image (uint8 mask), from both edges of the slit."""
+    xs = np.linspace(-head.mouth_xs, head.mouth_xs, 24)
+    ys = head.slit_y(xs)
+    edge = []
+    for side, w in ((-1e-4, 0.0), (1e-4, 1.0)):
+        y = ys + side
+        p, x = head.points(head.theta_of_x(xs, y), y)
+        edge.append(head.deform(p, x, y, e, np.full(len(xs), w)))
+    poly = cam.project(np.concatenate([edge[0], edge[1][::-1]]))
+    mask = np.zeros((height, width), np.uint8)
+    cv2.fillPoly(mask, [np.round(poly * 4).astype(np.int32)], 1, cv2.LINE_8, shift=2)
+    grow = max(1, int(round(0.04 * cam.scale / cam.distance)))
+    return cv2.dilate(mask, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8))
 
 
 def _lowest_visible_y(cam: Camera, height: int) -> float:
