@@ -131,21 +131,21 @@ class _Subscription:
         return True
 
     def offer(self, payload: bytes) -> None:
-        if self.credits > 0 and self.conn.writable and not self.queue:
-            self._send(payload)
-        elif self.policy == "latest":
+        if self.policy == "latest":
             if self.slot is not None:
-                self.dropped += 1
+                self.dropped += 1        # superseded before the subscriber had credit for it
             self.slot = payload
+            self.flush()
         else:
             self.queue.append(payload)
             self.queue_bytes += len(payload)
+            self.flush()
             if len(self.queue) > self.queue_size or self.queue_bytes > self.max_queue_bytes:
                 self.conn.end_stream(self.stream_id, StatusCode.RESOURCE_EXHAUSTED,
                                      f"queue of {self.queue_size} frames overflowed: subscriber too slow")
 
     def flush(self) -> None:
-        """Send what is waiting, as far as credit and the socket allow."""
+        """Send what is waiting, oldest first, as far as credit and the socket allow."""
         while self.open and self.credits > 0 and self.conn.writable:
             if self.queue:
                 payload = self.queue.popleft()
@@ -154,12 +154,14 @@ class _Subscription:
                 payload, self.slot = self.slot, None
             else:
                 return
-            self._send(payload)
-
-    def _send(self, payload: bytes) -> None:
-        self.credits -= 1
-        self.sent += 1
-        self.conn.write(self.conn.proto.send_data_raw(self.stream_id, payload))
+            try:
+                data = self.conn.proto.send_data_raw(self.stream_id, payload)
+            except ProtocolUsageError as e:      # larger than this client accepts
+                self.conn.end_stream(self.stream_id, StatusCode.RESOURCE_EXHAUSTED, str(e))
+                return
+            self.credits -= 1
+            self.sent += 1
+            self.conn.write(data)
 
     def stats(self) -> dict[str, Any]:
         return {"peer": self.conn.peer, "stream": self.stream_id, "policy": self.policy, "sent": self.sent,
@@ -526,10 +528,7 @@ class FrameServer:
             payload = encoded.get(sub.key)
             if payload is None:
                 payload = encoded[sub.key] = _encode_selection(wire, *sub.key)
-            try:
-                sub.offer(payload)
-            except ProtocolUsageError as e:    # larger than this client accepts
-                sub.conn.end_stream(sub.stream_id, StatusCode.RESOURCE_EXHAUSTED, str(e))
+            sub.offer(payload)
 
     def _remove_sub(self, sub: _Subscription) -> None:
         if sub.open:

@@ -13,7 +13,7 @@ import pytest
 
 from facemocap.client import AsyncClient, Client, Subscription
 from facemocap.protocol import StatusCode
-from facemocap.protocol.connection import (CLIENT, CLOSED, NEED_DATA, Connection, Data, End, GoAway, Kind, MAGIC,
+from facemocap.protocol.connection import (CLIENT, CLOSED, NEED_DATA, Connection, Data, End, GoAway, Limits,
                                            Violation, Welcome)
 from facemocap.protocol.frame import FrameCodec
 from facemocap.server.transport import (DUMMY_FEATURES, DUMMY_STAGES, DummyPublisher, FrameServer, RpcError,
@@ -52,10 +52,10 @@ def subs_of(server):
 class RawClient:
     """A socket driven directly by the sans-IO Connection: lets a test misbehave on purpose."""
 
-    def __init__(self, port: int, hello: bool = True, versions=(1,), token=None):
+    def __init__(self, port: int, hello: bool = True, versions=(1,), token=None, limits=None):
         self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.conn = Connection(CLIENT)
+        self.conn = Connection(CLIENT, limits)
         self.events: list = []
         if hello:
             self.sock.sendall(self.conn.send_hello(token=token, client="raw", versions=versions))
@@ -105,6 +105,31 @@ def test_credit_gates_sending_and_latest_keeps_only_the_newest(server):
     assert d.message[1] == 4                       # the newest frame, not the oldest
     s = subs_of(server)[0]
     assert (s["sent"], s["dropped"], s["credits"]) == (1, 4, 0)
+    raw.close()
+
+
+def test_latest_never_sends_an_older_frame_after_a_newer_one(server):
+    raw = RawClient(server.port)
+    raw.welcome()
+    sid = raw.request("frames.subscribe", {"credits": 1})
+    assert wait_until(lambda: len(subs_of(server)) == 1)
+    for i in range(10):
+        server.publish(dummy_frame(i))
+    assert wait_until(lambda: subs_of(server)[0]["dropped"] == 8)     # 0 sent, 1..8 superseded, 9 waits
+    raw.sock.sendall(raw.conn.send_credit(sid, 5))
+    ids = [raw.until(lambda e: isinstance(e, Data)).message[1] for _ in range(2)]
+    assert ids == [0, 9]
+    raw.close()
+
+
+def test_frame_larger_than_the_client_accepts_ends_that_stream(server):
+    raw = RawClient(server.port, limits=Limits(max_frame_size=200))
+    raw.welcome()
+    sid = raw.request("frames.subscribe", {"credits": 1})
+    assert wait_until(lambda: len(subs_of(server)) == 1)
+    server.publish(dummy_frame(0))
+    end = raw.until(lambda e: isinstance(e, End))
+    assert end.stream_id == sid and end.code == StatusCode.RESOURCE_EXHAUSTED
     raw.close()
 
 
