@@ -36,7 +36,7 @@ __all__ = ["Client", "AsyncClient", "RpcError", "StatusCode", "Subscription"]
 
 KEEPALIVE_S = 15.0        # ping interval; the server's idle timeout is 60 s
 PING_TIMEOUT_S = 20.0     # gRPC's keepalive timeout: no PONG for this long means the peer is gone
-DEFAULT_WINDOW = 2        # frames in flight under "latest": one being read, one on the way
+DEFAULT_WINDOW = 4        # credit window; granted back in halves (one CREDIT per 2 frames)
 
 
 class _Call:
@@ -166,6 +166,38 @@ def _result(call: _Call) -> Any:
     if call.error is not None:
         raise call.error
     return call.items[0] if call.items else None
+
+
+class _Flow:
+    """The client's half of credit flow control for one subscription (shared by both clients)."""
+
+    def __init__(self, policy: str, window: int, sub: Subscription):
+        self.latest = policy == "latest"
+        self.batch = max(1, window // 2)      # grant in batches: half the CREDIT frames, same freshness
+        self.sub = sub
+        self.owed = 0
+
+    def take(self, call: _Call) -> Any:
+        """The message to hand out now: under "latest" the newest (older ones are dropped), else the oldest."""
+        if self.latest:
+            n = len(call.items)
+            message = call.items[-1]
+            call.items.clear()
+            self.sub.dropped += n - 1
+        else:
+            n = 1
+            message = call.items.popleft()
+        self.sub.received += n
+        self.sub.yielded += 1
+        self.owed += n
+        return message
+
+    def grant(self) -> int:
+        """Credit to send now (0 while a batch is still filling)."""
+        if self.owed < self.batch:
+            return 0
+        n, self.owed = self.owed, 0
+        return n
 
 
 def _subscribe_params(policy: str, fields: list[str] | None, max_rate: float | None, preview: bool,
@@ -434,6 +466,7 @@ class Client:
         codec = self.codec
         core = self._require()
         call, data = core.start("frames.subscribe", params, None)
+        flow = _Flow(policy, params["credits"], sub)
         self._send(data)
         try:
             while True:
@@ -443,21 +476,10 @@ class Client:
                     while call.items and self._readable():
                         self._pump(None, wait=False)     # drain what has arrived, to yield the newest
                 if call.items:
-                    n_before = len(call.items)
-                    if policy == "latest":
-                        sub.received += n_before
-                        sub.dropped += n_before - 1
-                        message = call.items[-1]
-                        call.items.clear()
-                        grant = n_before
-                    else:
-                        sub.received += 1
-                        message = call.items.popleft()
-                        grant = 1
-                    frame = _decode(codec, message)      # first: the frame's latency excludes the credit
-                    if not call.done:
+                    frame = _decode(codec, flow.take(call))   # first: the frame's latency excludes the credit
+                    grant = flow.grant()
+                    if grant and not call.done:
                         self._send(core.proto.send_credit(call.stream_id, grant))
-                    sub.yielded += 1
                     yield frame
                 elif call.done:
                     if call.error is not None:
@@ -641,26 +663,17 @@ class AsyncClient:
         sub = stats if stats is not None else Subscription()
         call = self._start("frames.subscribe", _subscribe_params(policy, fields, max_rate, preview, window,
                                                                  queue_size), None)
+        flow = _Flow(policy, window, sub)
         try:
             while True:
                 while not call.items and not call.done:
                     call.event.clear()
                     await call.event.wait()
                 if call.items:
-                    if policy == "latest":
-                        grant = len(call.items)
-                        sub.received += grant
-                        sub.dropped += grant - 1
-                        message = call.items[-1]
-                        call.items.clear()
-                    else:
-                        grant = 1
-                        sub.received += 1
-                        message = call.items.popleft()
-                    frame = _decode(codec, message)
-                    if not call.done:
+                    frame = _decode(codec, flow.take(call))
+                    grant = flow.grant()
+                    if grant and not call.done:
                         self._write(self._core.proto.send_credit(call.stream_id, grant))
-                    sub.yielded += 1
                     yield frame
                 elif call.done:
                     if call.error is not None:
