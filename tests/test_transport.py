@@ -181,3 +181,28 @@ def test_unreachable_daemon_is_unavailable():
     with pytest.raises(RpcError) as e:
         Client(port=port, timeout=1.0)
     assert e.value.code == StatusCode.UNAVAILABLE
+
+
+def test_a_frame_that_cannot_be_encoded_is_counted_not_fatal(server):
+    with Client(port=server.port) as c, DummyPublisher(server, fps=100):
+        it = c.subscribe()
+        next(it)
+        bad = dummy_frame(10**6)
+        bad.landmarks = np.zeros((5, 2), np.float32)      # wrong shape: the codec refuses it
+        server.publish(bad)
+        assert wait_until(lambda: server.stats()["encode_errors"] == 1)
+        assert next(it).frame_id != 10**6
+    with pytest.raises(ValueError):
+        server.set_health("FINE")
+
+
+def test_describe_has_the_clock_anchor_and_limits(server):
+    with Client(port=server.port) as c:
+        before = time.monotonic_ns()
+        d = c.describe()
+        after = time.monotonic_ns()
+        assert before <= d["clock"]["monotonic_ns"] <= after          # same host: same monotonic clock
+        assert abs(d["clock"]["wall_ns"] - time.time_ns()) < 60e9
+        assert d["limits"]["max_frame_size"] == 64 * 1024 and d["limits"]["max_connections"] == 256
+        assert d["frame"]["fields"][9] == "landmarks" and len(d["frame"]["pose"]) == 14
+        assert c.welcome.clock["monotonic_ns"] <= d["clock"]["monotonic_ns"]
