@@ -138,22 +138,23 @@ class FrameCodec:
             raise ValueError("frame must be an array of at least 6 fields")
         if v[F_SCHEMA] != SCHEMA_VERSION:
             raise ValueError(f"unsupported frame schema {v[F_SCHEMA]!r}")
-        v = list(v) + [None] * (N_FIELDS - len(v))  # missing trailing fields are absent
-        feats = v[F_FEATURES]
-        times = v[F_TIMINGS]
+        if len(v) < N_FIELDS:
+            v = list(v) + [None] * (N_FIELDS - len(v))  # missing trailing fields are absent
+        # Positions beyond N_FIELDS come from a newer schema and are ignored.
+        (_, frame_id, t_capture, t_processed, t_published, face, size, box, face_conf, landmarks, conf, pose,
+         feats, events, times, ground_truth, preview) = v[:N_FIELDS]
         return Frame(
-            frame_id=int(v[F_ID]), t_capture_ns=int(v[F_T_CAPTURE]), t_processed_ns=int(v[F_T_PROCESSED]),
-            t_published_ns=int(v[F_T_PUBLISHED]), face=bool(v[F_FACE]),
-            image_size=tuple(v[F_IMAGE_SIZE]) if v[F_IMAGE_SIZE] else (0, 0),
-            box=None if v[F_BOX] is None else tuple(float(x) for x in v[F_BOX]),
-            face_confidence=v[F_FACE_CONFIDENCE],
-            landmarks=_f32_array(v[F_LANDMARKS], (N_LANDMARKS, 2)),
-            confidence=_f32_array(v[F_CONFIDENCE], (N_LANDMARKS,)),
-            pose=None if v[F_POSE] is None else Pose.from_wire(v[F_POSE]),
-            features={} if feats is None else dict(zip(self.feature_names, map(float, feats))),
-            events=list(v[F_EVENTS] or []),
-            timings_ms={} if times is None else dict(zip(self.stage_names, map(float, times))),
-            ground_truth=v[F_GROUND_TRUTH], preview_jpeg=v[F_PREVIEW])
+            int(frame_id), int(t_capture), int(t_processed), int(t_published), bool(face),
+            tuple(size) if size else (0, 0),
+            None if box is None else tuple(map(float, box)),
+            face_conf,
+            _f32_array(landmarks, (N_LANDMARKS, 2)),
+            _f32_array(conf, (N_LANDMARKS,)),
+            None if pose is None else Pose.from_wire(pose),
+            {} if feats is None else dict(zip(self.feature_names, map(float, feats))),
+            list(events or []),
+            {} if times is None else dict(zip(self.stage_names, map(float, times))),
+            ground_truth, preview)
 
     def decode(self, payload: bytes) -> Frame:
         return self.from_wire(msgpack.unpackb(payload, raw=False, strict_map_key=True))
