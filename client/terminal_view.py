@@ -42,6 +42,7 @@ class StreamStats:
     latency_ms: float | None = None  # receive time - capture time, in the daemon's clock
     last: Frame | None = None
     event_seen: dict[str, float] = field(default_factory=dict)   # event -> receive time (s)
+    feature_names: list[str] = field(default_factory=list)       # last seen: bars stay when the face goes
     _arrivals: deque = field(default_factory=lambda: deque(maxlen=240))
 
     def update(self, frame: Frame, now_ns: int | None = None, clock_offset_ns: int = 0) -> None:
@@ -68,6 +69,8 @@ class StreamStats:
         self.latency_ms = latency if 0 <= latency < 60_000 else None
         for event in frame.events:
             self.event_seen[event] = now_ns / 1e9
+        if frame.features:
+            self.feature_names = list(frame.features)
 
     def lit_events(self, now_s: float | None = None) -> list[str]:
         now_s = time.monotonic() if now_s is None else now_s
@@ -121,19 +124,21 @@ def render_dashboard(stats: StreamStats, title: str = "facemocap", now_s: float 
         pose.append(" ")
 
     parts: list = [head, pose]
-    if f is not None and f.features:
-        groups = group_features(f.features)
+    if f is not None and stats.feature_names:
+        values = {n: f.features.get(n, float("nan")) for n in stats.feature_names}
+        groups = group_features(values)
         table = Table(show_header=True, header_style="bold", box=None, pad_edge=False, expand=False)
         for heading in groups:
             table.add_column(heading.capitalize(), no_wrap=True)
         columns = list(groups.values())
-        name_w = max(len(n) for n in f.features)
+        name_w = max(len(n) for n in values)
         for r in range(max(len(c) for c in columns)):
             cells = []
             for col in columns:
                 if r < len(col):
-                    v = f.features[col[r]]
-                    cells.append(f"{col[r]:<{name_w}} {bar(v)} {v:5.2f}")
+                    v = values[col[r]]
+                    cells.append(f"{col[r]:<{name_w}} {bar(v)} {v:5.2f}" if v == v else
+                                 f"{col[r]:<{name_w}} {bar(v)}     –")
                 else:
                     cells.append("")
             table.add_row(*cells)

@@ -79,11 +79,13 @@ def test_dashboard_shows_pose_features_and_lit_events():
     assert "BLINK" in later   # still listed, no longer lit
 
 
-def test_no_face_is_explicit():
+def test_no_face_is_explicit_and_the_bars_stay_empty():
     s = StreamStats(state="connected")
+    s.update(frame(2))
     s.update(frame(3, face=False))
     text = screen(render_dashboard(s))
     assert "face  NO" in text and "yaw" not in text
+    assert re.search(r"jawOpen\s+–", text) and "0.50" not in text
 
 
 def test_on_a_terminal_the_view_redraws_in_place():
