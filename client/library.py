@@ -16,6 +16,7 @@ fresh frames, never a backlog (``Subscription.dropped`` counts what it skipped).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 import select
 import socket
@@ -501,8 +502,10 @@ class Client:
 # ---- asyncio client -------------------------------------------------------------------------------
 
 class _AsyncProtocol(asyncio.Protocol):
-    def __init__(self, client: "AsyncClient"):
-        self.client = client
+    """One connection's socket callbacks, bound to that connection's core (a reconnect makes a new pair)."""
+
+    def __init__(self, client: "AsyncClient", core: _Core):
+        self.client, self.core = client, core
         self.transport: asyncio.Transport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -512,14 +515,14 @@ class _AsyncProtocol(asyncio.Protocol):
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
     def data_received(self, data: bytes) -> None:
-        self.client._on_bytes(data)
+        self.client._on_bytes(self.core, data)
 
     def eof_received(self) -> bool | None:
-        self.client._on_bytes(b"")
+        self.client._on_bytes(self.core, b"")
         return None
 
     def connection_lost(self, exc: Exception | None) -> None:
-        self.client._on_lost(exc)
+        self.client._on_lost(self.core, exc)
 
 
 class AsyncClient:
@@ -535,12 +538,13 @@ class AsyncClient:
         self._keepalive: asyncio.Task | None = None
 
     async def connect(self) -> "AsyncClient":
+        await self.close()
         loop = asyncio.get_running_loop()
-        self._core = _Core(self.token, self.name)
+        core = self._core = _Core(self.token, self.name)
         self._welcome = asyncio.Event()
         try:
             _, self._proto = await asyncio.wait_for(
-                loop.create_connection(lambda: _AsyncProtocol(self), self.host, self.port), self.timeout)
+                loop.create_connection(lambda: _AsyncProtocol(self, core), self.host, self.port), self.timeout)
         except (OSError, asyncio.TimeoutError) as e:
             raise RpcError(StatusCode.UNAVAILABLE, f"cannot connect to {self.host}:{self.port}: {e}") from None
         self._write(self._core.hello() + self._core.ping())
@@ -582,23 +586,22 @@ class AsyncClient:
         if data and self._proto is not None and self._proto.transport is not None:
             self._proto.transport.write(data)
 
-    def _on_bytes(self, data: bytes) -> None:
-        assert self._core is not None
-        out, touched = self._core.feed(data, time.monotonic_ns())
-        self._write(out)
-        if self._core.welcome is not None or self._core.failure is not None:
-            self._welcome.set()
+    def _on_bytes(self, core: _Core, data: bytes) -> None:
+        out, touched = core.feed(data, time.monotonic_ns())
+        if core is self._core:
+            self._write(out)
+            if (core.welcome is not None or core.failure is not None) and self._welcome is not None:
+                self._welcome.set()
         for call in touched:
             if call.event is not None:
                 call.event.set()
 
-    def _on_lost(self, exc: Exception | None) -> None:
-        if self._core is not None:
-            for call in self._core.fail(RpcError(StatusCode.UNAVAILABLE, f"connection lost: {exc or 'closed'}")):
-                if call.event is not None:
-                    call.event.set()
-            if self._welcome is not None:
-                self._welcome.set()
+    def _on_lost(self, core: _Core, exc: Exception | None) -> None:
+        for call in core.fail(RpcError(StatusCode.UNAVAILABLE, f"connection lost: {exc or 'closed'}")):
+            if call.event is not None:
+                call.event.set()
+        if core is self._core and self._welcome is not None:
+            self._welcome.set()
 
     async def _ping_loop(self) -> None:
         while True:
@@ -607,7 +610,7 @@ class AsyncClient:
             if core is None or core.failure is not None:
                 return
             if core.ping_overdue(time.monotonic_ns()):
-                self._on_lost(TimeoutError(f"no PONG within {PING_TIMEOUT_S:g} s"))
+                self._on_lost(core, TimeoutError(f"no PONG within {PING_TIMEOUT_S:g} s"))
                 if self._proto and self._proto.transport:
                     self._proto.transport.close()
                 return
@@ -657,13 +660,38 @@ class AsyncClient:
 
     async def subscribe(self, policy: str = "latest", fields: list[str] | None = None,
                         max_rate: float | None = None, preview: bool = False, window: int = DEFAULT_WINDOW,
-                        queue_size: int | None = None, stats: Subscription | None = None) -> AsyncIterator[Frame]:
-        """Async iterator of frames; same semantics as ``Client.subscribe``."""
-        codec = await self.codec()
+                        queue_size: int | None = None, reconnect: bool = False,
+                        stats: Subscription | None = None) -> AsyncIterator[Frame]:
+        """Async iterator of frames; same semantics as ``Client.subscribe`` (``reconnect`` included)."""
+        params = _subscribe_params(policy, fields, max_rate, preview, window, queue_size)
         sub = stats if stats is not None else Subscription()
-        call = self._start("frames.subscribe", _subscribe_params(policy, fields, max_rate, preview, window,
-                                                                 queue_size), None)
-        flow = _Flow(policy, window, sub)
+        attempt = 0
+        while True:
+            try:
+                async with contextlib.aclosing(self._subscription(params, policy, sub)) as frames:
+                    async for frame in frames:
+                        yield frame
+                return
+            except RpcError as e:
+                if not reconnect or e.code != StatusCode.UNAVAILABLE:
+                    raise
+            while True:   # reconnect with backoff
+                await asyncio.sleep(_backoff(attempt))
+                attempt += 1
+                try:
+                    await self.connect()
+                    self._codec = None
+                    sub.reconnects += 1
+                    attempt = 0
+                    break
+                except RpcError as e:
+                    if e.code not in (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED):
+                        raise
+
+    async def _subscription(self, params: dict, policy: str, sub: Subscription) -> AsyncIterator[Frame]:
+        codec = await self.codec()
+        call = self._start("frames.subscribe", params, None)
+        flow = _Flow(policy, params["credits"], sub)
         try:
             while True:
                 while not call.items and not call.done:

@@ -394,3 +394,29 @@ def test_client_measures_rtt_and_clock_offset(server):
         rtt = c.ping()
         assert 0 < rtt < 5e9 and c.rtt_ns <= rtt
         assert abs(c.clock_offset_ns) <= rtt      # same host, same monotonic clock: offset within the RTT
+
+
+def test_async_subscribe_reconnects_with_backoff():
+    first = make_server()
+    port = first.port
+    stats = Subscription()
+
+    async def main():
+        got = []
+        async with AsyncClient(port=port) as c:
+            frames = c.subscribe(reconnect=True, stats=stats)
+            with DummyPublisher(first, fps=100):
+                got.append((await anext(frames)).frame_id)
+            await asyncio.get_running_loop().run_in_executor(None, first.close)
+            second = FrameServer(ServerOptions(port=port), codec=FrameCodec(DUMMY_FEATURES, DUMMY_STAGES)).start()
+            try:
+                with DummyPublisher(second, fps=100):
+                    got.append((await anext(frames)).frame_id)
+                    await frames.aclose()
+                    assert await c.health() == {"status": "UNKNOWN", "reason": "no status set yet"}
+            finally:
+                await asyncio.get_running_loop().run_in_executor(None, second.close)
+        return got
+
+    got = asyncio.run(main())
+    assert stats.reconnects == 1 and len(got) == 2
