@@ -81,6 +81,7 @@ class RecordSummary:
     duration_s: float = 0.0          # capture time from first to last frame
     bytes: int = 0
     stopped_by: str = "end of stream"
+    error: Exception | None = None   # the RpcError that ended the stream, if one did
 
     def text(self) -> str:
         fps = (self.frames - 1) / self.duration_s if self.duration_s > 0 else 0.0
@@ -94,9 +95,11 @@ def record(host: str, port: int, out: str | Path, *, token: str | None = None, t
            on_frame: Callable[[Frame], None] | None = None) -> RecordSummary:
     """Record the daemon's stream losslessly ("queue" policy) until the limits, Ctrl-C or its end.
 
-    Raises ``RpcError`` if the daemon cannot be reached or ends the stream with an error (the file
-    written so far is closed cleanly and stays readable either way)."""
+    Raises ``RpcError`` if the daemon cannot be reached. A stream the daemon ends with an error
+    (RESOURCE_EXHAUSTED when we fell behind, UNAVAILABLE when it went away) ends the recording:
+    the file is closed cleanly and ``summary.error`` says why."""
     from facemocap.client import Client
+    from facemocap.protocol.status import RpcError
     from facemocap.protocol.recording import RecordingHeader, RecordingWriter
 
     summary = RecordSummary(Path(out))
@@ -127,6 +130,8 @@ def record(host: str, port: int, out: str | Path, *, token: str | None = None, t
                     break
         except KeyboardInterrupt:
             summary.stopped_by = "interrupted"
+        except RpcError as e:
+            summary.stopped_by, summary.error = f"stream ended: {e.name}", e
         finally:
             writer.close(stopped_by=summary.stopped_by)
             if writer.first_t_ns is not None:
@@ -164,10 +169,6 @@ def cmd_record(args) -> int:
                          duration_s=args.duration, max_frames=args.frames, queue_size=args.queue_size,
                          on_frame=progress)
     except RpcError as e:
-        if e.code == StatusCode.RESOURCE_EXHAUSTED:
-            print(f"facemocap record: the recorder fell behind and the daemon ended the lossless stream "
-                  f"({e}); {args.out} holds every frame up to that point", file=sys.stderr)
-            return 1
         print(f"facemocap record: {args.host}:{args.port}: {e}", file=sys.stderr)
         return EXIT_UNREACHABLE if e.code in (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED,
                                               StatusCode.UNAUTHENTICATED) else 1
@@ -177,6 +178,13 @@ def cmd_record(args) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(summary.text(), file=sys.stderr)
+    e = summary.error
+    if e is not None and e.code != StatusCode.UNAVAILABLE:   # UNAVAILABLE: the daemon stopped; take kept
+        why = ("the recorder fell behind and the daemon ended the lossless stream rather than drop frames"
+               if e.code == StatusCode.RESOURCE_EXHAUSTED else "the stream ended with an error")
+        print(f"facemocap record: {why} ({e}); {args.out} holds every frame up to that point",
+              file=sys.stderr)
+        return 1
     return 0
 
 

@@ -162,3 +162,17 @@ def test_livelinkface_layout_and_values_by_name(server, tmp_path):
         assert float(row["MouthPucker"]) == 0.0        # not produced: neutral
         assert float(row["HeadYaw"]) == pytest.approx(math.radians(f.pose.euler_deg[0]), abs=1e-6)
         assert float(row["HeadPitch"]) == pytest.approx(math.radians(f.pose.euler_deg[1]), abs=1e-6)
+
+
+def test_a_recorder_that_falls_behind_keeps_a_clean_file_and_says_why(server, tmp_path, capsys):
+    from facemocap.protocol.status import StatusCode
+    path = tmp_path / "slow.fmcap"
+    summary = record("127.0.0.1", server.port, path, queue_size=4, max_frames=500,
+                     on_frame=lambda f: time.sleep(0.05))          # 20 fps against ~250 published
+    assert summary.error is not None and summary.error.code == StatusCode.RESOURCE_EXHAUSTED
+    assert 0 < summary.frames < 500 and "RESOURCE_EXHAUSTED" in summary.stopped_by
+    with open_recording(path) as rec:
+        frames = list(rec)
+        assert rec.complete                                        # closed cleanly, end record written
+    ids = [f.frame_id for f in frames]
+    assert len(frames) == summary.frames and ids == list(range(ids[0], ids[0] + len(ids)))
