@@ -21,7 +21,7 @@ surface turns away from the camera (landmark marching).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -110,7 +110,8 @@ class Identity:
     brow_thickness: float = 1.0
     cheeks: float = 1.0
     chin_depth: float = 1.0
-    asymmetry: np.ndarray = field(default_factory=lambda: np.zeros((68, 2)))  # small per-point chart offsets
+    eye_asym: float = 0.0           # the image-right eye sits this much lower (U) than the left
+    brow_asym: float = 0.0          # the image-right brow sits this much higher (U)
 
 
 @dataclass
@@ -212,8 +213,9 @@ class HeadShape:
     def eye_corners(self, s):
         """(outer, inner) corner chart points of the eye on side s (-1 image-left, +1 image-right)."""
         i = self.ident
-        outer = np.array([s * (self.eye_cx + self.eye_hw), 0.009 - i.eye_tilt / 2])
-        inner = np.array([s * (self.eye_cx - self.eye_hw), 0.024 + i.eye_tilt / 2])
+        dy = s * i.eye_asym / 2
+        outer = np.array([s * (self.eye_cx + self.eye_hw), 0.009 - i.eye_tilt / 2 + dy])
+        inner = np.array([s * (self.eye_cx - self.eye_hw), 0.024 + i.eye_tilt / 2 + dy])
         return outer, inner
 
     def eye_chord_y(self, s, t):
@@ -246,7 +248,8 @@ class HeadShape:
     def brow_upper(self, s, t):
         """Upper edge of the brow (chart y) at fraction t from the outer (0) to the inner (1) end."""
         a = 0.093 * self.ident.brow_arch
-        return self.brow_y + (-0.145 + (-0.175 + 0.145) * t) - a * np.sin(np.pi * np.clip(t, 0, 1)) ** 0.5
+        return (self.brow_y - s * self.ident.brow_asym / 2 + (-0.145 + (-0.175 + 0.145) * t)
+                - a * np.sin(np.pi * np.clip(t, 0, 1)) ** 0.5)
 
     def brow_x(self, s, t):
         return s * (self.brow_outer + (self.brow_inner - self.brow_outer) * t)
@@ -447,7 +450,6 @@ def chart_points(head: HeadShape, e: Expression) -> tuple[np.ndarray, np.ndarray
     for idx, fx in zip((65, 66, 67), (0.23, 0.0, -0.23)):
         pts[idx] = fx * xc, head.slit_y(fx * xc) + _EPS
         wj[idx] = 1.0
-    pts[17:] += head.ident.asymmetry[17:]
     return pts, wj
 
 

@@ -450,32 +450,46 @@ def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
     return out
 
 
-def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray) -> list[Samples]:
-    """Neck and shoulders (front half), down to y_max (head coordinates)."""
+def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray,
+                 turn: np.ndarray | None = None, pivot: np.ndarray | None = None) -> list[Samples]:
+    """Neck (an elliptic cylinder from inside the head down) and a chest with sloping shoulders,
+    front halves only, down to y_max. `turn` rotates the body about `pivot` within head
+    coordinates, so that the body follows only part of the head's rotation."""
     out = []
-    y0 = 0.85                                     # starts inside the head, below the jaw's reach
-    y1 = min(y_max, 5.0)
+    y0, y1 = 0.85, min(y_max, 5.0)
     if y1 <= y0:
         return out
     nw = look.neck_width
-    n_phi = max(12, int(np.ceil(np.radians(220) * 0.55 * nw / spacing)))
-    n_y = max(4, int(np.ceil((min(y1, 2.6) - y0) / spacing)))
-    phi = np.linspace(-np.radians(110), np.radians(110), n_phi)[None, :]
-    ys = np.linspace(y0, min(y1, 2.6), n_y)[:, None]
-    # Neck: an elliptic cylinder widening into the shoulders below y = 1.9.
-    spread = smoothstep(1.9, 2.7, ys)
-    hw = 0.5 * nw + 1.7 * spread
-    hd = 0.47 + 0.15 * spread
-    cz = 0.33 + 0.1 * spread
-    p = np.stack(np.broadcast_arrays(hw * np.sin(phi), ys - 0.3 * spread * np.abs(np.sin(phi)) ** 4, cz - hd * np.cos(phi)), -1)
-    n = _grid_normals(p)
     skin = np.asarray(look.skin, np.float32) * 0.95
     shirt = np.asarray(look.shirt_color, np.float32)
-    collar = smoothstep(1.55, 1.62, ys + 0.25 * np.cos(phi) ** 2)
-    col = skin[None, None] * (1 - collar[..., None]) + shirt[None, None] * collar[..., None]
-    col = col * (0.75 + 0.25 * smoothstep(0.6, 1.3, ys))[..., None]          # under-jaw shadow
-    col = np.broadcast_to(col, p.shape)
-    p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
-    keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
-    out.append(Samples(p[keep], n[keep], col[keep], np.full(int(keep.sum()), 0.2)))
+
+    def grid(hw, hd, cz, top, bottom, y_of):
+        n_phi = max(12, int(np.ceil(np.radians(220) * max(hw, hd) / spacing)))
+        n_v = max(3, int(np.ceil((bottom - top) / spacing)))
+        phi = np.linspace(-np.radians(110), np.radians(110), n_phi)[None, :]
+        v = np.linspace(top, bottom, n_v)[:, None]
+        p = np.stack(np.broadcast_arrays(hw * np.sin(phi), y_of(v, phi), cz - hd * np.cos(phi)), -1)
+        return p, v
+
+    neck_bottom = min(y1, 2.2)
+    p, v = grid(0.5 * nw, 0.47, 0.33, y0, neck_bottom, lambda v, phi: v + 0 * phi)
+    collar = smoothstep(1.55, 1.6, v + 0.2 * np.cos(np.linspace(-1.9, 1.9, p.shape[1]))[None, :] ** 2)
+    col = skin * (1 - collar[..., None]) + shirt * collar[..., None]
+    col = col * (0.72 + 0.28 * smoothstep(0.9, 1.4, v))[..., None]          # under-jaw shadow
+    parts = [(p, np.broadcast_to(col, p.shape))]
+    if y1 > 1.8:
+        # Chest: shoulders slope down from the collar, then a wide cylinder.
+        p, v = grid(1.7, 0.6, 0.45, 0.0, y1 - 1.8, lambda v, phi: 1.8 + 0.45 * np.sin(phi) ** 2 + v)
+        col = shirt * (0.85 + 0.15 * np.cos(np.linspace(-1.9, 1.9, p.shape[1])))[None, :, None]
+        parts.append((p, np.broadcast_to(col, p.shape)))
+    for i, (p, col) in enumerate(parts):
+        n = _grid_normals(p).reshape(-1, 3)
+        p, col = p.reshape(-1, 3), col.reshape(-1, 3)
+        if turn is not None:
+            w = 1.0 if i else smoothstep(1.0, 2.0, p[:, 1])[:, None]      # the neck bends
+            p = p + w * ((p - pivot) @ turn.T + pivot - p)
+            n = n + w * (n @ turn.T - n)
+        keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
+        out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32), np.ascontiguousarray(col[keep], np.float32),
+                           np.full(int(keep.sum()), 0.2, np.float32)))
     return out

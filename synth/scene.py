@@ -173,7 +173,9 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     window = _mouth_window(head, e, cam, width, height) if interior else None
     # Body: only as far down as the image can show.
     y_bottom_img = _lowest_visible_y(cam, height)
-    parts += body_samples(head, look, spacing * 1.25, y_bottom_img, cam_pos)
+    # The body turns less than the head: in head coordinates it undoes most of the head's rotation.
+    body_rot = rotation_matrix(0.3 * params.yaw, 0.2 * params.pitch, 0.3 * params.roll)
+    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT)
     light = _light(params.lighting)
     fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
@@ -254,7 +256,7 @@ def sample_identity(rng: np.random.Generator) -> Identity:
         nose_height=1 + _n(rng, 0.15), mouth_width=1 + _n(rng, 0.07), mouth_y=_n(rng, 0.03),
         upper_lip=1 + _n(rng, 0.2), lower_lip=1 + _n(rng, 0.2), brow_height=_n(rng, 0.03),
         brow_arch=1 + _n(rng, 0.25), brow_thickness=1 + _n(rng, 0.25), cheeks=1 + _n(rng, 0.4),
-        chin_depth=1 + _n(rng, 0.3), asymmetry=rng.standard_normal((68, 2)) * 0.006)
+        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02))
 
 
 def sample_expression(rng: np.random.Generator) -> Expression:

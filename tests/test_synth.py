@@ -47,3 +47,87 @@ def test_open_jaw_separates_inner_lips():
     _, open_, _ = render(FaceParams(expression=Expression(jaw_open=1.0)))
     assert np.linalg.norm(shut[62] - shut[66]) < 0.05
     assert np.linalg.norm(open_[62] - open_[66]) > 8.0
+
+
+def test_yaw_puts_far_jaw_points_on_the_visible_silhouette():
+    """Turned to the image's right (yaw > 0), the image-right jaw is the far side and follows the
+    silhouette: its points lie outside the far eye corner; the near side's ear-level points come
+    toward the face's centre."""
+    _, front, _ = render(FaceParams())
+    _, turned, _ = render(FaceParams(yaw=35))
+    # Far side (image right when the nose turns right): jaw points outside the outer eye corner 45.
+    assert np.all(turned[12:17, 0] > turned[45, 0])
+    # Near side: the ear-level jaw points move toward the face centre as the head turns away from them.
+    width_front = front[16, 0] - front[0, 0]
+    width_turned = turned[16, 0] - turned[0, 0]
+    assert width_turned < width_front
+
+
+def test_jaw_labels_are_on_the_rendered_outline():
+    """At a turned pose, the far-side jaw points sit on the face/background boundary."""
+    p = FaceParams(yaw=45, scene=replace(FaceParams().scene, background="plain"))
+    img, pts, _ = render(p, 200, 200, face_px=110)
+    bg = img[2, 2].astype(int)
+    for k in (10, 11, 12):          # below the ear, above the neck: background just outside
+        x, y = int(round(pts[k, 0])), int(round(pts[k, 1]))
+        inside = np.abs(img[y, x - 3].astype(int) - bg).sum() > 30
+        outside = np.abs(img[y, x + 3].astype(int) - bg).sum() <= 30
+        assert inside and outside, (k, pts[k])
+
+
+def test_brows_are_on_their_upper_edge_and_real_proportions():
+    """Mean face, frontal: mouth width / eye-corner distance and brow peak height as measured on
+    real 300-W faces (0.65 and 0.27, docs/renderer.md)."""
+    _, pts, _ = render(FaceParams(), 300, 300, face_px=180)
+    eye = np.linalg.norm(pts[45] - pts[36])
+    mouth = np.linalg.norm(pts[54] - pts[48])
+    corners = pts[[36, 39, 42, 45], 1].mean()
+    peak = corners - pts[[19, 24], 1].mean()
+    assert 0.60 < mouth / eye < 0.68
+    assert 0.24 < peak / eye < 0.30
+
+
+def test_smile_widens_and_lifts_the_mouth_corners():
+    _, neutral, _ = render(FaceParams())
+    _, smile, _ = render(FaceParams(expression=Expression(smile=1.0)))
+    assert smile[54, 0] - smile[48, 0] > neutral[54, 0] - neutral[48, 0] + 2
+    assert smile[48, 1] < neutral[48, 1] - 2 and smile[54, 1] < neutral[54, 1] - 2
+
+
+def test_raised_brows_move_up_and_eyes_stay():
+    _, neutral, _ = render(FaceParams())
+    _, raised, _ = render(FaceParams(expression=Expression(brow_left=1.0, brow_right=1.0)))
+    # The tight box is re-centred, so compare positions relative to the nose tip.
+    neutral, raised = neutral - neutral[30], raised - raised[30]
+    assert np.all(raised[17:27, 1] < neutral[17:27, 1] - 1.5)
+    np.testing.assert_allclose(raised[36:48], neutral[36:48], atol=0.5)
+
+
+def test_sampled_faces_cover_the_hard_cases():
+    rng = np.random.default_rng(0)
+    ps = [sample_face(rng) for _ in range(400)]
+    closed = np.mean([min(p.expression.eye_open_left, p.expression.eye_open_right) < 0.1 for p in ps])
+    open_mouth = np.mean([p.expression.jaw_open > 0.5 for p in ps])
+    smiles = np.mean([p.expression.smile > 0.3 for p in ps])
+    yaw = np.array([p.yaw for p in ps])
+    assert closed > 0.15 and open_mouth > 0.2 and smiles > 0.25
+    assert yaw.min() < -60 and yaw.max() > 60
+
+
+def test_synthetic_face_loops_and_tells_the_truth():
+    from facemocap.synth import SyntheticFace
+
+    sf = SyntheticFace(width=320, height=240, fps=10, seed=1, loop_seconds=6.0)
+    img, truth = sf.frame(3)
+    again, truth2 = sf.frame(3 + sf.frames)
+    assert img.shape == (240, 320, 3) and img.dtype == np.uint8
+    assert np.array_equal(img, again) and np.array_equal(truth["landmarks"], truth2["landmarks"])
+    assert truth["landmarks"].shape == (68, 2)
+    for key in ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "blink", "wink_left", "wink_right"):
+        assert key in truth
+    # The first blink of the loop: both eyes closed, lids together, flagged.
+    k = int(round((SyntheticFace.BLINKS[0] + 0.1) * sf.fps))
+    _, blink = sf.frame(k)
+    assert blink["blink"] and blink["eye_open_left"] < 0.2
+    lm = blink["landmarks"]
+    assert np.linalg.norm(lm[37] - lm[41]) < 0.5 and np.linalg.norm(lm[44] - lm[46]) < 0.5

@@ -1,0 +1,170 @@
+"""SyntheticFace: the daemon's built-in animated face, with exact ground truth for every frame.
+
+A seamless loop (default 6 s) of head motion, blinks, winks, talking, a wide-open mouth, a smile
+and raised brows. Each frame's face is rendered once (into a window around the face, at half
+resolution, then upscaled), kept in memory, and composited over a fixed background, so after the
+first pass through the loop a frame costs about a millisecond (`prerender()` does the first pass up
+front). Frame i and frame i + loop length are identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+
+from . import backgrounds
+from .head import Expression
+from .scene import FaceParams, Scene, render, sample_face
+
+
+def _bump(t, start, rise, hold, fall):
+    """0 -> 1 -> 0 envelope: rises over `rise` s from `start`, holds, falls over `fall` s."""
+    t = np.asarray(t, float)
+    up = np.clip((t - start) / rise, 0, 1)
+    down = np.clip((t - start - rise - hold) / fall, 0, 1)
+    s = lambda u: u * u * (3 - 2 * u)
+    return s(up) * (1 - s(down))
+
+
+class SyntheticFace:
+    """An animated rendered face. frame(i) -> (BGR uint8 image (height, width, 3), truth dict)."""
+
+    BLINKS = (0.9, 3.3, 5.4)          # both eyes, seconds into the loop
+    WINKS = ((2.1, "left"), (4.5, "right"))
+
+    def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
+                 loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float = 0.5):
+        if width < 64 or height < 64:
+            raise ValueError(f"SyntheticFace needs at least 64x64 pixels, got {width}x{height}")
+        if not fps > 0 or not loop_seconds > 0:
+            raise ValueError("fps and loop_seconds must be positive")
+        self.width, self.height, self.fps = int(width), int(height), float(fps)
+        self.seed = int(seed)
+        self.frames = max(1, int(round(loop_seconds * fps)))
+        self.loop_seconds = self.frames / self.fps
+        self.face_px = float(face_px) if face_px else 0.36 * min(width, height)
+        self.render_scale = float(render_scale)
+        rng = np.random.default_rng([self.seed, 7])
+        base = sample_face(rng)
+        # A clean subject for end-to-end scoring: no occluders, no distractors, soft light.
+        self._base = replace(
+            base, scene=Scene(background="plain"), yaw=0.0, pitch=0.0, roll=0.0, camera_distance=8.0,
+            lighting=replace(base.lighting, shadow=0.0, key=float(np.clip(base.lighting.key, 0.7, 1.0)),
+                             ambient=float(np.clip(base.lighting.ambient, 0.35, 0.6)),
+                             elevation=float(np.clip(base.lighting.elevation, 10, 50)),
+                             azimuth=float(np.clip(base.lighting.azimuth, -45, 45))),
+            expression=Expression())
+        bg_rng = np.random.default_rng([self.seed, 11])
+        kind = str(bg_rng.choice(["gradient", "clutter", "noise"]))
+        self.background = np.clip(backgrounds.make(kind, self.width, self.height, bg_rng) * 255 + 0.5, 0, 255).astype(np.uint8)
+        self._cache: dict[int, tuple[np.ndarray, tuple[int, int], dict]] = {}
+
+    # -- the animation --------------------------------------------------------------------------
+    def state(self, i: int) -> dict:
+        """The animation parameters at frame i (periodic over the loop)."""
+        k = int(i) % self.frames
+        t = k / self.fps
+        w = 2 * np.pi / self.loop_seconds
+        yaw = 28 * np.sin(w * t) + 6 * np.sin(3 * w * t + 0.5)
+        pitch = 10 * np.sin(2 * w * t + 1.0)
+        roll = 8 * np.sin(w * t + 2.0)
+        cx = self.width / 2 + 0.12 * self.width * np.sin(w * t + 0.7)
+        cy = self.height / 2 + 0.08 * self.height * np.sin(2 * w * t)
+        size = self.face_px * (1 + 0.08 * np.sin(w * t + 1.3))
+        blink = sum(_bump(t, b, 0.07, 0.05, 0.15) for b in self.BLINKS)
+        left = right = 1.0 - blink
+        for start, side in self.WINKS:
+            wink = _bump(t, start, 0.12, 0.35, 0.2)
+            if side == "left":
+                left = left - wink
+            else:
+                right = right - wink
+        talk = _bump(t, 0.3, 0.2, 1.2, 0.2) * (0.5 + 0.5 * np.sin(2 * np.pi * 3.2 * t)) * 0.45
+        wide = _bump(t, 2.6, 0.25, 0.4, 0.3)
+        smile = 0.9 * _bump(t, 3.7, 0.3, 0.8, 0.3)
+        brows = _bump(t, 4.9, 0.2, 0.5, 0.3) - 0.6 * _bump(t, 1.5, 0.2, 0.3, 0.2)
+        return {
+            "t": t, "yaw": float(yaw), "pitch": float(pitch), "roll": float(roll),
+            "center": (float(cx), float(cy)), "face_px": float(size),
+            "eye_open_left": float(np.clip(left, 0, 1)), "eye_open_right": float(np.clip(right, 0, 1)),
+            "jaw_open": float(np.clip(talk + wide * 0.85, 0, 1)), "smile": float(smile),
+            "brow": float(brows), "gaze_yaw": float(-0.4 * yaw), "gaze_pitch": float(-0.3 * pitch),
+        }
+
+    def params(self, i: int) -> FaceParams:
+        s = self.state(i)
+        expr = Expression(eye_open_left=s["eye_open_left"], eye_open_right=s["eye_open_right"],
+                          jaw_open=s["jaw_open"], smile=s["smile"], brow_left=s["brow"], brow_right=s["brow"],
+                          gaze_yaw=s["gaze_yaw"], gaze_pitch=s["gaze_pitch"])
+        return replace(self._base, expression=expr, yaw=s["yaw"], pitch=s["pitch"], roll=s["roll"])
+
+    # -- frames ---------------------------------------------------------------------------------
+    def _render(self, k: int):
+        s = self.state(k)
+        r = self.render_scale
+        side = int(np.ceil(2.4 * s["face_px"]))
+        cx, cy = s["center"]
+        x0, y0 = int(round(cx - side / 2)), int(round(cy - side / 2))
+        bg = _window(self.background, x0, y0, side)
+        small = max(16, int(round(side * r)))
+        scale = small / side
+        bg_small = cv2.resize(bg, (small, small), interpolation=cv2.INTER_AREA)
+        centre = ((cx - x0 + 0.5) * scale - 0.5, (cy - y0 + 0.5) * scale - 0.5)
+        img, pts, info = render(self.params(k), small, small, face_px=s["face_px"] * scale, center=centre,
+                                rng=np.random.default_rng([self.seed, 3]), background=bg_small)
+        pts = (pts + 0.5) / scale - 0.5 + np.array([x0, y0], np.float32)
+        truth = {
+            "frame": k, "t": s["t"], "landmarks": pts.astype(np.float32),
+            "yaw": s["yaw"], "pitch": s["pitch"], "roll": s["roll"],
+            "eye_open_left": s["eye_open_left"], "eye_open_right": s["eye_open_right"],
+            "jaw_open": s["jaw_open"], "smile": s["smile"], "brow": s["brow"],
+            "blink": bool(s["eye_open_left"] < 0.2 and s["eye_open_right"] < 0.2),
+            "wink_left": bool(s["eye_open_left"] < 0.2 <= s["eye_open_right"]),
+            "wink_right": bool(s["eye_open_right"] < 0.2 <= s["eye_open_left"]),
+            "face_box": tuple(float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))),
+        }
+        return img, (x0, y0, side), truth
+
+    def prerender(self, progress=None) -> None:
+        """Render every frame of the loop now (otherwise each is rendered on first use)."""
+        for k in range(self.frames):
+            if k not in self._cache:
+                self._cache[k] = self._render(k)
+            if progress is not None:
+                progress(k + 1, self.frames)
+
+    def frame(self, i: int) -> tuple[np.ndarray, dict]:
+        k = int(i) % self.frames
+        if k not in self._cache:
+            self._cache[k] = self._render(k)
+        small, (x0, y0, side), truth = self._cache[k]
+        image = self.background.copy()
+        face = cv2.resize(small, (side, side), interpolation=cv2.INTER_LINEAR)
+        _paste(image, face, x0, y0)
+        truth = dict(truth, frame=int(i), t=int(i) / self.fps, landmarks=truth["landmarks"].copy())
+        return image, truth
+
+
+def _window(img: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
+    """The side x side window of img at (x0, y0), edge pixels repeated where it leaves the image."""
+    h, w = img.shape[:2]
+    pad = np.pad(img, ((side, side), (side, side), (0, 0)), mode="edge")
+    return pad[y0 + side:y0 + 2 * side, x0 + side:x0 + 2 * side].copy()
+
+
+def _paste(dst: np.ndarray, src: np.ndarray, x0: int, y0: int) -> None:
+    """Paste src at (x0, y0), feathering its border into dst (the window's background is a
+    resampled copy of dst's, so the seam is only a change of sharpness)."""
+    h, w = dst.shape[:2]
+    side = src.shape[0]
+    xs0, ys0, xs1, ys1 = max(0, x0), max(0, y0), min(w, x0 + side), min(h, y0 + side)
+    if xs1 <= xs0 or ys1 <= ys0:
+        return
+    ramp = np.clip(np.minimum(np.arange(side), np.arange(side)[::-1]) / max(2.0, side * 0.06), 0, 1).astype(np.float32)
+    a = np.minimum(ramp[:, None], ramp[None, :])[..., None]
+    a = a[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0]
+    s = src[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0].astype(np.float32)
+    d = dst[ys0:ys1, xs0:xs1].astype(np.float32)
+    dst[ys0:ys1, xs0:xs1] = (s * a + d * (1 - a) + 0.5).astype(np.uint8)
