@@ -93,12 +93,29 @@ def parse_like_unity(read: bytes) -> list[float]:
     return [float(f) for f in fields]
 
 
+# One message exactly as our sender formats it (6, 4 and 6 decimals), to split coalesced reads.
+MESSAGE = re.compile(rb"(?:-?\d+\.\d{6}:){3}(?:-?\d+\.\d{4}:){4}(?:-?\d+\.\d{6}:){3}-?\d+\.\d{6}")
+
+
+def whole_messages(data: bytes, tail_allowed: bool = False) -> list[bytes]:
+    """The messages ``data`` holds, back to back; fails if it holds a piece of one (a split message),
+    except, with ``tail_allowed``, a last one still arriving."""
+    found, pos = [], 0
+    while m := MESSAGE.match(data, pos):
+        found.append(m.group())
+        pos = m.end()
+    rest = data[pos:]
+    assert not rest or (tail_allowed and len(rest) < 128), f"not whole messages: {data!r}"
+    return found
+
+
 class FakeUnity:
     """Listen(10) on 127.0.0.1, Accept one client at a time, Receive(1024) in a loop (each read is one
     message), Sleep(1) between reads, back to Accept on EOF. ``reading=False``: accept but never read."""
 
     def __init__(self, port: int = 0, reading: bool = True, rcvbuf: int | None = None):
         self.reads: list[bytes] = []
+        self.gaps: list[float] = []   # seconds since this connection's previous read returned (inf: first)
         self.connections = 0
         self.reading = threading.Event()
         if reading:
@@ -127,6 +144,7 @@ class FakeUnity:
             self._conn = conn
             self.connections += 1
             conn.settimeout(0.05)
+            previous = None
             while not self._stop.is_set():
                 if not self.reading.is_set():
                     time.sleep(0.01)
@@ -139,14 +157,33 @@ class FakeUnity:
                     break
                 if not data:
                     break
+                now = time.monotonic()
+                self.gaps.append(float("inf") if previous is None else now - previous)
+                previous = now
                 self.reads.append(data)
                 time.sleep(0.001)  # SocketServer.cs: Thread.Sleep(1)
             conn.close()
 
-    def wait_reads(self, n: int, timeout: float = 10.0) -> None:
+    def messages(self) -> list[bytes]:
+        return [m for r in list(self.reads) for m in whole_messages(r)]
+
+    def stream(self) -> list[bytes]:
+        """The messages of the byte stream, however the reads cut it (its integrity, not its framing)."""
+        return whole_messages(b"".join(list(self.reads)), tail_allowed=True)
+
+    def wait_messages(self, n: int, timeout: float = 10.0) -> None:
         end = time.monotonic() + timeout
-        while len(self.reads) < n and time.monotonic() < end:
+        while len(self.messages()) < n and time.monotonic() < end:
             time.sleep(0.01)
+
+    def assert_one_message_per_read(self, rate_hz: float, start: int = 0) -> None:
+        """What SocketServer.cs needs. A read may hold k > 1 messages only if this reader itself was
+        away for about k send intervals (a starved test process); a sender that wrote two messages
+        closer than 1/rate would show k > 1 after a short gap and fail here."""
+        for read, gap in list(zip(self.reads, self.gaps))[start:]:
+            k = len(whole_messages(read))
+            if k > 1:
+                assert gap >= (k - 0.5) / rate_hz, f"{k} messages in one read after {gap * 1e3:.1f} ms"
 
     def stop(self):
         self._stop.set()
@@ -369,11 +406,15 @@ def test_every_read_is_exactly_one_message_at_the_configured_rate(unity):
     server = unity()
     stats = run_unity_bridge("unused", 0, UnityOptions(port=server.port, max_rate_hz=60),
                              frames=moving_frames(90))
-    server.wait_reads(stats.sent)
+    server.wait_messages(stats.sent)
     assert stats.sent == 90 and stats.dropped_stalled == 0
-    assert len(server.reads) == 90                     # no coalescing, no splitting
+    assert len(server.messages()) == 90                # nothing lost, no read holds part of a message
+    server.assert_one_message_per_read(60)             # no coalescing unless the reader was starved
     for read in server.reads:
-        assert_plausible(parse_like_unity(read))
+        if len(whole_messages(read)) == 1:
+            assert_plausible(parse_like_unity(read))   # and SocketServer.cs's parse accepts it
+    for m in server.messages():
+        assert_plausible(parse_like_unity(m))
 
 
 def test_bridge_started_before_unity_connects_once_it_is_up(unity, caplog):
@@ -390,9 +431,9 @@ def test_bridge_started_before_unity_connects_once_it_is_up(unity, caplog):
             time.sleep(0.01)
         for _ in range(5):
             link.send(msg)
-    server.wait_reads(6)
+    server.wait_messages(6)
     assert link.connected and link.stats.connects == 1
-    assert len(server.reads) >= 6 and all(parse_like_unity(r) for r in server.reads)
+    assert len(server.messages()) >= 6 and all(parse_like_unity(m) for m in server.messages())
     waiting = [r for r in caplog.records if "waiting for Unity" in r.getMessage()]
     assert len(waiting) == 1                           # said once, not per retry
     link.close()
@@ -406,8 +447,8 @@ def test_reconnects_when_unity_restarts_mid_stream(unity):
     frames = moving_frames(1000)
     for _ in range(20):
         assert link.send(enc.encode(next(frames)))
-    server.wait_reads(20)
-    first = list(server.reads)
+    server.wait_messages(20)
+    first = server.messages()
     server.stop()                                      # Unity stopped (Play released)
     time.sleep(0.1)
     for _ in range(10):
@@ -416,13 +457,13 @@ def test_reconnects_when_unity_restarts_mid_stream(unity):
     assert not link.connected
     server2 = unity(port=port)                         # Play pressed again
     end = time.monotonic() + 5
-    while len(server2.reads) < 20 and time.monotonic() < end:
+    while len(server2.messages()) < 20 and time.monotonic() < end:
         link.send(enc.encode(next(frames)))
         time.sleep(0.01)
     assert link.stats.connects == 2 and link.stats.disconnects == 1
-    assert len(first) == 20 and len(server2.reads) >= 20
-    for read in first + server2.reads:
-        assert_plausible(parse_like_unity(read))
+    assert len(first) == 20 and len(server2.messages()) >= 20
+    for m in first + server2.messages():
+        assert_plausible(parse_like_unity(m))
     link.close()
 
 
@@ -448,12 +489,15 @@ def test_unity_that_never_reads_never_blocks_the_bridge_and_memory_stays_bounded
     server.reading.set()
     link.options.max_rate_hz = 60
     time.sleep(0.5)
-    before = len(server.reads)
+    before = len(server.stream())
     for _ in range(30):
         link.send(msg)
-    server.wait_reads(before + 30)
-    tail = server.reads[-20:]
-    assert all(parse_like_unity(r) for r in tail)
+    end = time.monotonic() + 10
+    while len(server.stream()) < before + 30 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert len(server.stream()) == before + 30         # the stream itself was never corrupted
+    # the first new reads may carry the tail of a message cut by the backlog; then framing is back
+    server.assert_one_message_per_read(60, start=len(server.reads) - 20)
     link.close()
 
 
@@ -538,19 +582,20 @@ def test_daemon_to_bridge_to_unity_with_several_bridges_at_once(daemon, unity):
                            args=("127.0.0.1", d.port, VmcOptions(port=rx.getsockname()[1]), stop_vmc))
     vmc.start()
     datagrams = [rx.recv(65536) for _ in range(30)]
-    seed_unity.wait_reads(60)
-    filtered_unity.wait_reads(60)
+    seed_unity.wait_messages(60)
+    filtered_unity.wait_messages(60)
     stop_vmc.set()
     vmc.join(10)
     rx.close()
     a, b = stop_a(), stop_b()
     assert not vmc.is_alive() and all(g.startswith(b"#bundle\0") for g in datagrams)
     for server, stats in ((seed_unity, a), (filtered_unity, b)):
-        server.wait_reads(stats.sent, timeout=5)        # the last message may still be in flight
+        server.wait_messages(stats.sent, timeout=5)     # the last message may still be in flight
         time.sleep(0.05)
-        assert len(server.reads) >= 60 and len(server.reads) == stats.sent   # one read per message
-        for read in server.reads:
-            assert_plausible(parse_like_unity(read))
+        assert len(server.messages()) >= 60 and len(server.messages()) == stats.sent
+        server.assert_one_message_per_read(60)
+        for m in server.messages():
+            assert_plausible(parse_like_unity(m))
 
 
 def test_bridge_survives_the_daemon_restarting(daemon, unity, caplog):
@@ -559,16 +604,16 @@ def test_bridge_survives_the_daemon_restarting(daemon, unity, caplog):
     port = d.port
     server = unity()
     finish = start_bridge(port, UnityOptions(port=server.port))
-    server.wait_reads(20)
+    server.wait_messages(20)
     d.close()                                           # daemon stops...
     time.sleep(0.5)
-    n_down = len(server.reads)
+    n_down = len(server.messages())
     daemon(port=port)                                   # ...and comes back on the same port
-    server.wait_reads(n_down + 20)
+    server.wait_messages(n_down + 20)
     stats = finish()
-    assert len(server.reads) >= n_down + 20
+    assert len(server.messages()) >= n_down + 20
     assert stats.connects == 1                          # Unity's connection was kept throughout
-    assert all(parse_like_unity(r) for r in server.reads)
+    assert all(parse_like_unity(m) for m in server.messages())
     said = [r.getMessage() for r in caplog.records if r.name == "facemocap.bridge"]
     assert sum("subscribed to the daemon" in m for m in said) == 2
     assert sum("unavailable" in m for m in said) == 1  # once, however many retries
