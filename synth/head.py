@@ -283,6 +283,7 @@ class HeadShape:
         r += 0.05 * np.exp(-((y + 0.17 - self.brow_y * 0.5) / 0.1) ** 2) * np.exp(-(x / 0.6) ** 4)   # brow ridge
         r -= 0.10 * _gauss(ax - self.eye_cx, 0.17, y - 0.0, 0.13)                                   # sockets
         r += 0.045 * i.cheeks * _gauss(ax - 0.52, 0.16, y - 0.33 * i.face_length, 0.14)            # cheekbones
+        r += 0.09 * _gauss(ax - 0.66, 0.16, y - 0.12, 0.32)          # zygoma and temples: a flatter face front
         my = self.mouth_y
         r += 0.055 * _gauss(x, 0.30 * i.mouth_width, y - (my - 0.06), 0.07) * i.upper_lip
         r -= 0.012 * _gauss(x, 0.03, y - (my - 0.15), 0.06)                                          # philtrum

@@ -392,10 +392,10 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
     mw = head.mouth_xc / 0.327
     for upper in (True, False):
         r = (0.23 if upper else 0.21) * mw
-        n_phi = max(8, int(np.ceil(np.radians(130) * r / spacing)))
+        n_phi = max(8, int(np.ceil(np.radians(130) * r / spacing * 1.5)))
         phi = np.linspace(-np.radians(65), np.radians(65), n_phi)
         top, bottom = ((my - 0.08, my + 0.02 * look.teeth_show) if upper else (my - 0.03 * look.teeth_show, my + 0.08))
-        ys = np.linspace(top, bottom, max(3, int(np.ceil((bottom - top) / spacing))))
+        ys = np.linspace(top, bottom, max(3, int(np.ceil((bottom - top) / spacing * 1.5))))
         P, Y = np.meshgrid(phi, ys)
         tp = np.stack([r * np.sin(P), Y, zs + 0.05 + r * (1 - np.cos(P))], -1).reshape(-1, 3)
         tn = np.stack([np.sin(P), np.zeros_like(P), -np.cos(P)], -1).reshape(-1, 3)
@@ -410,7 +410,7 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
             tn = rotate_jaw(tn + HINGE, angle) - HINGE
         out.append(Samples(tp, tn, tc, np.full(len(tp), 0.8)))
     # Tongue: the top of an ellipsoid resting in the lower jaw.
-    n = max(6, int(np.ceil(0.4 / spacing)))
+    n = max(6, int(np.ceil(0.8 / spacing)))
     u, v = np.meshgrid(np.linspace(-np.pi / 2, np.pi / 2, n), np.linspace(0, np.pi / 2, n // 2 + 2))
     d = np.stack([np.sin(u) * np.cos(v), -np.sin(v), -np.cos(u) * np.cos(v)], -1).reshape(-1, 3)
     radii = np.array([0.19 * mw, 0.07, 0.22])

@@ -112,15 +112,15 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     out = p0 - np.array([0.0, 0.2, 0.1])
     n = np.where((np.sum(n * out, axis=-1) < 0)[..., None], -n, n)
     facing = np.sum(n * (cam_pos - p0), axis=-1)
+    # The outline is where the surface turns away for the last time walking outwards (a bump such as
+    # the cheekbone can hide a strip behind it, but the surface beyond it is still in view).
     for k in range(17):
         f = facing[k]
-        back = np.flatnonzero(f <= 0)
-        if len(back) == 0:
-            pts[k] = p0[k, -1]
-        elif back[0] == 0:
-            pts[k] = p0[k, 0]
+        turns = np.flatnonzero((f[:-1] > 0) & (f[1:] <= 0))
+        if f[-1] > 0 or len(turns) == 0:
+            pts[k] = p0[k, -1] if f[-1] > 0 else p0[k, 0]
         else:
-            i = back[0]
+            i = turns[-1] + 1
             a = f[i - 1] / (f[i - 1] - f[i])
             pts[k] = p0[k, i - 1] * (1 - a) + p0[k, i] * a
     return pts
@@ -219,7 +219,7 @@ def _mouth_window(head: HeadShape, e: Expression, cam: Camera, width: int, heigh
     poly = cam.project(np.concatenate([edge[0], edge[1][::-1]]))
     mask = np.zeros((height, width), np.uint8)
     cv2.fillPoly(mask, [np.round(poly * 4).astype(np.int32)], 1, cv2.LINE_8, shift=2)
-    grow = max(1, int(round(0.04 * cam.scale / cam.distance)))
+    grow = max(1, int(round(0.025 * cam.scale / cam.distance)))
     return cv2.dilate(mask, np.ones((2 * grow + 1, 2 * grow + 1), np.uint8))
 
 

@@ -56,7 +56,8 @@ def test_yaw_puts_far_jaw_points_on_the_visible_silhouette():
     _, front, _ = render(FaceParams())
     _, turned, _ = render(FaceParams(yaw=35))
     # Far side (image right when the nose turns right): jaw points outside the outer eye corner 45.
-    assert np.all(turned[12:17, 0] > turned[45, 0])
+    assert np.all(turned[14:17, 0] > turned[45, 0])
+    assert np.all(np.diff(turned[9:14, 0]) > 0)          # the far outline widens from the chin up
     # Near side: the ear-level jaw points move toward the face centre as the head turns away from them.
     width_front = front[16, 0] - front[0, 0]
     width_turned = turned[16, 0] - turned[0, 0]
