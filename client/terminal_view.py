@@ -125,25 +125,41 @@ def render_dashboard(stats: StreamStats, title: str = "facemocap", now_s: float 
 
     parts: list = [head, pose]
     if f is not None and stats.feature_names:
-        values = {n: f.features.get(n, float("nan")) for n in stats.feature_names}
-        groups = group_features(values)
-        table = Table(show_header=True, header_style="bold", box=None, pad_edge=False, expand=False)
-        for heading in groups:
-            table.add_column(heading.capitalize(), no_wrap=True)
-        columns = list(groups.values())
-        name_w = max(len(n) for n in values)
-        for r in range(max(len(c) for c in columns)):
-            cells = []
-            for col in columns:
-                if r < len(col):
-                    v = values[col[r]]
-                    cells.append(f"{col[r]:<{name_w}} {bar(v)} {v:5.2f}" if v == v else
-                                 f"{col[r]:<{name_w}} {bar(v)}     –")
-                else:
-                    cells.append("")
-            table.add_row(*cells)
-        parts.append(table)
+        parts.append(FeatureBars({n: f.features.get(n, float("nan")) for n in stats.feature_names}))
     return Group(*parts)
+
+
+class FeatureBars:
+    """Feature bars grouped under headings, as many groups side by side as the terminal's width
+    allows (the rest wrap below), bars as wide as fit (up to BAR_WIDTH)."""
+
+    GAP = 2
+
+    def __init__(self, values: dict[str, float]):
+        self.values = values
+        self.groups = group_features(values)
+
+    def __rich_console__(self, console, options):
+        name_w = max(len(n) for n in self.values)
+        min_cell = name_w + 1 + 8 + 6            # name, an 8-cell bar, " 0.00"
+        per_row = max(1, min(len(self.groups), (options.max_width + self.GAP) // (min_cell + self.GAP)))
+        cell = (options.max_width + self.GAP) // per_row - self.GAP
+        bar_w = max(4, min(BAR_WIDTH, cell - name_w - 7))
+        headings = list(self.groups)
+        for k in range(0, len(headings), per_row):
+            table = Table(show_header=True, header_style="bold", box=None, pad_edge=False, expand=False,
+                          padding=(0, self.GAP, 0, 0))
+            chunk = headings[k:k + per_row]
+            for heading in chunk:
+                table.add_column(heading.capitalize(), no_wrap=True)
+            columns = [self.groups[h] for h in chunk]
+            for r in range(max(len(c) for c in columns)):
+                table.add_row(*(self._cell(c[r], name_w, bar_w) if r < len(c) else "" for c in columns))
+            yield table
+
+    def _cell(self, name: str, name_w: int, bar_w: int) -> str:
+        v = self.values[name]
+        return f"{name:<{name_w}} {bar(v, bar_w)} {v:5.2f}" if v == v else f"{name:<{name_w}} {bar(v, bar_w)}     –"
 
 
 def plain_line(stats: StreamStats) -> str:

@@ -158,3 +158,20 @@ def test_run_reconnects_after_a_lost_connection_and_ends_with_the_stream():
     text = out.getvalue()
     assert "disconnected (reset by peer)" in text and "stream ended" in text
     assert fake.kw["token"] == "secret" and fake.sub_kw["policy"] == "latest"
+
+
+def test_bars_fit_the_terminal_width_without_cutting_values():
+    names = ["eyeBlinkLeft", "eyeBlinkRight", "leftEyeWid", "browInnerUp", "browOuterUpRight", "jawOpen",
+             "mouthSmileLeft", "mouthWid", "earLeft", "earRight"]
+    s = StreamStats(state="connected")
+    f = frame(1)
+    f.features = {n: 0.5 for n in names}
+    s.update(f)
+    for width in (60, 90, 140, 200):
+        text = screen(render_dashboard(s), width=width)
+        assert "…" not in text
+        assert text.count("0.50") == len(names), f"a value is missing at width {width}"
+        assert max(len(line) for line in text.splitlines()[2:]) <= width
+    wide, narrow = screen(render_dashboard(s), width=200), screen(render_dashboard(s), width=60)
+    assert re.search(r"Eyes\s+Brows\s+Mouth\s+Other", wide)            # side by side
+    assert not re.search(r"Eyes\s+Brows", narrow)                      # wrapped below
