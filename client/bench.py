@@ -431,6 +431,49 @@ def run_peers(video: str, frames: int | None, peers_python: str | None, model: s
     return {"video": video, "size": list(bench_peers.SIZE), "results": results}
 
 
+# --- goals (issue 7), judged from the report itself -------------------------------------------------
+
+def _config(report: dict, scenario: str, n: int) -> dict | None:
+    return next((c for c in report["configurations"] if c["scenario"] == scenario and c["subscribers"] == n), None)
+
+
+def evaluate_goals(report: dict) -> list[dict]:
+    """Each published goal with the measured figure and met / not met / not measured (``met: None``)."""
+    out = []
+
+    def goal(name: str, measured, met) -> None:
+        out.append({"goal": name, "measured": measured, "met": None if measured is None else bool(met)})
+
+    peers = ((report.get("peers") or {}).get("results")) or {}
+    ours = peers.get("facemocap", {})
+    ours_ok = ours.get("available") and not ours.get("degraded") and not (ours.get("model") or {}).get("placeholder")
+    p50 = ours["ms"]["p50"] if ours_ok else None
+    goal("tracked-frame processing <= 2.5 ms median (640x480, one core)", p50, p50 is not None and p50 <= 2.5)
+    ratio = {p: peers.get(p, {}).get("ratio_vs_facemocap") if ours_ok else None for p in bench_peers.PEERS}
+    r_mp, r_seed = ratio["mediapipe-facemesh"], ratio["dlib-seed"]
+    goal("faster than MediaPipe face mesh (ratio of medians > 1)", r_mp, r_mp is not None and r_mp > 1)
+    goal(">= 8x the seed's dlib pipeline (ratio of medians)", r_seed, r_seed is not None and r_seed >= 8)
+    s16 = _config(report, "steady", 16)
+    e = s16["e2e_ms"] if s16 else {}
+    goal("capture -> subscriber p50 <= 6 ms, 16 subscribers", e.get("p50"), (e.get("p50") or 1e9) <= 6)
+    goal("capture -> subscriber p99 <= 12 ms, 16 subscribers", e.get("p99"), (e.get("p99") or 1e9) <= 12)
+    t = s16["transport_ms"] if s16 else {}
+    goal("transport p99 <= 1 ms, 16 subscribers", t.get("p99"), (t.get("p99") or 1e9) <= 1)
+    s128 = _config(report, "steady", 128)
+    ratio = (s128["fps"] / s128["source_fps"]) if s128 and s128["fps"] and s128["source_fps"] else None
+    goal("128 subscribers without capture-rate loss (fps / source fps >= 0.99)", ratio,
+         ratio is not None and ratio >= 0.99)
+    stalled = next((c for c in report["configurations"] if c["scenario"] == "stalled"), None)
+    change = stalled.get("e2e_p99_vs_steady") if stalled else None
+    goal("a stalled subscriber moves the others' p99 by < 10%", change, change is not None and change < 0.10)
+    rss = [c["daemon"]["rss_mb"] for c in report["configurations"] if c["daemon"]["rss_mb"] is not None]
+    goal("daemon RSS <= 250 MB", max(rss) if rss else None, rss and max(rss) <= 250)
+    soak = [c for c in report["configurations"] if c["duration_s"] >= 600 and c["daemon"]["rss_start_mb"]]
+    growth = (soak[0]["daemon"]["rss_end_mb"] - soak[0]["daemon"]["rss_start_mb"]) if soak else None
+    goal("RSS flat over a 10-minute soak (growth <= 5 MB)", growth, growth is not None and growth <= 5)
+    return out
+
+
 # --- the report -----------------------------------------------------------------------------------
 
 def machine_description() -> dict:
@@ -491,6 +534,7 @@ def run_bench(opts: BenchOptions) -> dict:
         if daemon:
             daemon.close()
     add_comparisons(report["configurations"])
+    report["goals"] = evaluate_goals(report)
     return report
 
 
@@ -541,6 +585,12 @@ def format_table(report: dict) -> str:
                             f"{k} {v:.2f}" for k, v in r["stages_ms_p50"].items()))
                 else:
                     lines.append(f"  {name:<20} not measured: {r['reason']}")
+    if report.get("goals"):
+        lines.append("")
+        lines.append("goals (issue 7):")
+        for g in report["goals"]:
+            verdict = {True: "met", False: "NOT met", None: "not measured"}[g["met"]]
+            lines.append(f"  {verdict:<12} {g['goal']}: {_f(g['measured'], '{:.3g}')}")
     return "\n".join(lines)
 
 

@@ -156,3 +156,27 @@ def test_missing_peer_environment_is_reported(tmp_path):
     # our own pipeline is run, and a missing clip is a reason, not a traceback
     assert out["results"]["facemocap"]["available"] is False
     assert out["results"]["facemocap"]["reason"]
+
+
+def test_goals_are_judged_from_the_figures_and_unmeasured_ones_say_so():
+    configs = [fake_config("steady", 16, 11.0), fake_config("stalled", 16, 11.5)]
+    configs[0]["transport_ms"]["p99"] = 1.4
+    bench.add_comparisons(configs)
+    report = {"configurations": configs, "peers": {"results": {
+        "facemocap": {"available": True, "ms": {"p50": 2.0}, "degraded": None, "model": {"placeholder": False}},
+        "mediapipe-facemesh": {"available": True, "ms": {"p50": 3.0}, "ratio_vs_facemocap": 1.5},
+        "dlib-seed": {"available": True, "ms": {"p50": 12.0}, "ratio_vs_facemocap": 6.0}}}}
+    verdict = {g["goal"].split(" (")[0]: g["met"] for g in bench.evaluate_goals(report)}
+    assert verdict["tracked-frame processing <= 2.5 ms median"] is True
+    assert verdict["faster than MediaPipe face mesh"] is True
+    assert verdict[">= 8x the seed's dlib pipeline"] is False
+    assert verdict["capture -> subscriber p99 <= 12 ms, 16 subscribers"] is True
+    assert verdict["transport p99 <= 1 ms, 16 subscribers"] is False
+    assert verdict["a stalled subscriber moves the others' p99 by < 10%"] is True     # +4.5%
+    assert verdict["128 subscribers without capture-rate loss"] is None               # not run
+    assert verdict["RSS flat over a 10-minute soak"] is None
+    # a placeholder model's speed is not our speed
+    report["peers"]["results"]["facemocap"]["model"]["placeholder"] = True
+    verdict = {g["goal"].split(" (")[0]: g["met"] for g in bench.evaluate_goals(report)}
+    assert verdict["tracked-frame processing <= 2.5 ms median"] is None
+    assert verdict["faster than MediaPipe face mesh"] is None
