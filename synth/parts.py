@@ -364,8 +364,8 @@ def eye_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Sa
         gloss = np.full(len(p), 1.6, np.float32)
         out.append(Samples(p.astype(np.float32), dirs.astype(np.float32), col, gloss))
         # Socket backing, so that no ray through the aperture reaches the inside of the head.
-        n = max(4, int(np.ceil(0.36 / spacing)))
-        bx, by = np.meshgrid(np.linspace(-0.2, 0.2, n), np.linspace(-0.13, 0.13, max(3, n * 2 // 3)))
+        n = max(4, int(np.ceil(0.52 / spacing)))
+        bx, by = np.meshgrid(np.linspace(-0.26, 0.26, n), np.linspace(-0.17, 0.17, max(3, n * 2 // 3)))
         bp = np.stack([c[0] + bx.ravel(), c[1] + by.ravel(), np.full(bx.size, c[2])], -1)
         out.append(Samples(bp, np.tile([0, 0, -1.0], (len(bp), 1)),
                            np.tile(np.asarray(look.skin, np.float32) * 0.35 * np.array([0.8, 0.8, 1.1]), (len(bp), 1)),
@@ -492,4 +492,39 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
         keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
         out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32), np.ascontiguousarray(col[keep], np.float32),
                            np.full(int(keep.sum()), 0.2, np.float32)))
+    return out
+
+
+def long_hair_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray, rng) -> list[Samples]:
+    """Long hair: a curtain around the sides and back of the head from the temples down to
+    look.hair_length, open at the front by look.hair_open degrees each side of the midline."""
+    if look.hair_style != "long":
+        return []
+    y_top, y_end = -0.55, float(look.hair_length)
+    a0 = np.radians(look.hair_open)
+    ys = np.linspace(y_top, y_end, max(4, int(np.ceil((y_end - y_top) * 1.2 / spacing))))
+    hang = 0.25                                            # below this the hair falls straight
+    yc = np.minimum(ys, hang)
+    w, zc, d = head.sections(yc)
+    thick = 0.06 + look.hair_volume
+    rx = w + thick + 0.1 * smoothstep(0.0, 1.5, ys)        # spreads a little toward the ends
+    rz = d + thick
+    n_t = max(8, int(np.ceil((np.pi - a0) * rz.max() / spacing)))
+    out = []
+    for s in (-1, 1):
+        t = s * np.linspace(a0, np.pi, n_t)[None, :]
+        p = np.stack(np.broadcast_arrays(rx[:, None] * np.sin(t), ys[:, None] + 0 * t,
+                                         zc[:, None] - rz[:, None] * np.cos(t)), -1)
+        n = _grid_normals(p) * s                            # columns run the other way on the left
+        shape = p.shape[:2]
+        strands = _bank("strands", shape, rng)
+        edge = smoothstep(0.0, 0.15, np.abs(t) - a0)        # thinner at the front edge
+        col = np.asarray(look.hair_color, np.float32)[None, None] * (1 + 0.25 * strands[..., None])
+        col = col * (0.75 + 0.25 * edge[..., None])
+        p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
+        # Ends are ragged.
+        ragged = ys[:, None] + 0 * t < y_end - 0.15 * np.abs(_bank("pores", shape, rng))
+        keep = ragged.ravel()            # both sides of the curtain can be seen
+        out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32),
+                           np.ascontiguousarray(col[keep], np.float32), np.full(int(keep.sum()), 0.9, np.float32)))
     return out

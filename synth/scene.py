@@ -9,7 +9,7 @@ import numpy as np
 
 from . import backgrounds, occluders
 from .head import Expression, HeadShape, Identity, chart_points, jaw_candidates
-from .parts import body_samples, ear_samples, eye_samples, head_samples, mouth_samples
+from .parts import body_samples, ear_samples, eye_samples, head_samples, long_hair_samples, mouth_samples
 from .raster import Camera, Light, Samples, fill_holes, rotation_matrix, shade
 
 PIVOT = np.array([0.0, 0.3, 0.1])          # the head turns about a point between the ears
@@ -31,6 +31,8 @@ class Look:
     lashes: float = 0.6
     hair_color: tuple = (0.10, 0.12, 0.16)
     hair_style: str = "short"                # short | long | bald
+    hair_length: float = 1.6                 # long hair: where it ends (head y, U)
+    hair_open: float = 70.0                  # long hair: degrees each side of the face left open
     hair_volume: float = 0.08
     hairline: float = -0.78
     hair_recess: float = 0.08
@@ -168,7 +170,9 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     theta_c = float(np.arctan2(cam_pos[0], -(cam_pos[2] - 0.1)))
     look = params.look
     skin = head_samples(head, e, look, theta_c, spacing, rng, cam_pos)
-    parts = [*skin, *eye_samples(head, e, look, spacing), *ear_samples(head, look, spacing)]
+    ears = look.hair_style != "long" or look.hair_open > 92          # long hair covers the ears
+    parts = [*skin, *eye_samples(head, e, look, spacing), *(ear_samples(head, look, spacing) if ears else []),
+             *long_hair_samples(head, look, spacing, cam_pos, rng)]
     interior = mouth_samples(head, e, look, spacing)
     window = _mouth_window(head, e, cam, width, height) if interior else None
     # Body: only as far down as the image can show.
@@ -309,7 +313,7 @@ def sample_look(rng: np.random.Generator) -> Look:
         brow_color=tuple(np.clip(hair * rng.uniform(0.5, 1.0), 0, 1)), brow_density=float(rng.uniform(0.45, 1.0)),
         lashes=float(rng.uniform(0.2, 1.0)), hair_color=tuple(np.clip(hair, 0, 1)), hair_style=style,
         hair_volume=float(rng.uniform(0.0, 0.16)), hairline=float(rng.uniform(-0.95, -0.62)),
-        hair_recess=float(rng.uniform(0.0, 0.3)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
+        hair_recess=float(rng.uniform(0.0, 0.3)), hair_length=float(rng.uniform(0.6, 3.0)), hair_open=float(rng.uniform(55, 95)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
         iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
         iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
         teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
