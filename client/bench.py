@@ -47,6 +47,7 @@ SCHEMA = "facemocap.bench/1"
 @dataclass
 class BenchOptions:
     source: str = "synthetic"
+    fps: float | None = 60.0                # source rate asked of the daemon (the goals are at 60 fps)
     no_pace: bool = False
     subscribers: list[int] = field(default_factory=lambda: [1, 16, 64])
     scenarios: list[str] = field(default_factory=lambda: list(SCENARIOS))
@@ -229,11 +230,11 @@ def free_port() -> int:
 class Daemon:
     """``facemocap serve`` in its own process (so CPU% and RSS are the daemon's alone)."""
 
-    def __init__(self, source: str, no_pace: bool, extra: list[str]):
+    def __init__(self, source: str, fps: float | None, no_pace: bool, extra: list[str]):
         self.port = free_port()
         self.log = tempfile.NamedTemporaryFile("w+", prefix="facemocap-bench-", suffix=".log", delete=False)
         cmd = [sys.executable, "-m", "facemocap", "serve", "--source", source, "--port", str(self.port),
-               *(["--no-pace"] if no_pace else []), *extra]
+               *(["--fps", f"{fps:g}"] if fps else []), *(["--no-pace"] if no_pace else []), *extra]
         log.info("starting the daemon: %s", " ".join(cmd))
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT)
         self.pid = self.proc.pid
@@ -356,6 +357,7 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
         "transport_ms": summary_ms(merged([r["transport"] for r in recs])),
         "fps": (sum(fps_each) / len(fps_each)) if fps_each else None,
         "source_fps": _source_fps(info),
+        "daemon_fps": info.get("fps") if info else None,     # the daemon's own count, for comparison
         "drops": {"total": sum(r["missed"] for r in recs),
                   "per_subscriber": [r["missed"] for r in recs]},
         "received": sum(r["received"] for r in recs),
@@ -507,7 +509,8 @@ def run_bench(opts: BenchOptions) -> dict:
     require_hdrh()
     report = {"schema": SCHEMA, "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
               "facemocap": __version__, "commit": git_commit(), "machine": machine_description(),
-              "source": opts.source, "paced": not opts.no_pace, "configurations": [], "peers": None}
+              "source": opts.source, "requested_fps": opts.fps, "paced": not opts.no_pace,
+              "configurations": [], "peers": None}
     if opts.peers:   # first, while the daemon is not running and competing for the cores
         video = opts.peers_video or default_peers_video()
         if video is None:
@@ -520,7 +523,7 @@ def run_bench(opts: BenchOptions) -> dict:
             host, port = opts.connect
             pid = opts.daemon_pid
         else:
-            daemon = Daemon(opts.source, opts.no_pace, opts.serve_args)
+            daemon = Daemon(opts.source, opts.fps, opts.no_pace, opts.serve_args)
             daemon.wait_listening()
             host, port, pid = "127.0.0.1", daemon.port, daemon.pid
         monitor = ProcessMonitor(pid)
@@ -559,6 +562,11 @@ def format_table(report: dict) -> str:
             f"{_f(c['daemon']['rss_mb'], '{:.0f}'):>6} | {_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')}")
         for err in c.get("errors", []):
             lines.append(f"    ! {err}")
+    info = report.get("daemon_info") or {}
+    if info.get("degraded"):
+        lines.append(f"! the daemon was DEGRADED: {info['degraded']}")
+    elif (info.get("model") or {}).get("placeholder"):
+        lines.append("! the daemon ran a PLACEHOLDER landmark model")
     if c := next((c for c in report["configurations"] if c["stages_ms"]), None):
         lines.append("per-stage ms (p50/p99): " + ", ".join(
             f"{k} {_f(v['p50'])}/{_f(v['p99'])}" for k, v in c["stages_ms"].items()))
@@ -622,7 +630,8 @@ def _host_port(s: str) -> tuple[str, int]:
 
 
 def options_from_args(a: argparse.Namespace) -> BenchOptions:
-    return BenchOptions(source=a.source, no_pace=a.no_pace, subscribers=a.subscribers, scenarios=a.scenarios,
+    fps = a.fps if a.fps is not None else (60.0 if a.source == "synthetic" else None)
+    return BenchOptions(source=a.source, fps=fps or None, no_pace=a.no_pace, subscribers=a.subscribers, scenarios=a.scenarios,
                         scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
                         warmup_s=a.warmup, connect=a.connect, daemon_pid=a.daemon_pid,
                         serve_args=a.serve_arg, peers=a.peers, peers_video=a.peers_video,
@@ -646,6 +655,8 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="latency benchmark: daemon + N subscribers (+ peers side by side)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--source", default="synthetic", help="daemon source (default: synthetic)")
+    p.add_argument("--fps", type=float, help="source rate for the daemon (default: 60 for synthetic, "
+                   "else the source's own; 0: the source's own)")
     p.add_argument("--no-pace", action="store_true", help="video source as fast as possible")
     p.add_argument("--subscribers", type=_int_list, default=[1, 16, 64], help="e.g. 1,16,64,128")
     p.add_argument("--scenarios", type=_scenario_list, default=list(SCENARIOS),
