@@ -81,11 +81,16 @@ def _unity(args: argparse.Namespace) -> int:
 
 
 def _vmc(args: argparse.Namespace) -> int:
-    from facemocap.client.vmc import VmcOptions, run_vmc_bridge
+    from facemocap.client.vmc import VmcOptions, resolve, run_vmc_bridge
 
     host, port = args.target
-    options = VmcOptions(host=host, port=port, head_position=args.head_position,
-                         arkit=not args.no_arkit, vrm=not args.no_vrm)
+    try:
+        options = VmcOptions(host=host, port=port, head_position=args.head_position,
+                             arkit=not args.no_arkit, vrm=not args.no_vrm)
+        resolve(host, port)
+    except ValueError as e:
+        print(f"facemocap bridge vmc: {e}", file=sys.stderr)
+        return 2
     stats = run_vmc_bridge(args.host, args.port, options)
     log.info("vmc bridge stopped: %s", stats)
     return 0

@@ -61,6 +61,7 @@ ARKIT_52 = (
     "mouthStretchRight", "mouthUpperUpLeft", "mouthUpperUpRight", "noseSneerLeft", "noseSneerRight",
     "tongueOut",
 )
+_ARKIT = frozenset(ARKIT_52)
 VRM_PRESETS = ("Blink_L", "Blink_R", "A", "I", "U", "E", "O")
 
 
@@ -147,7 +148,7 @@ class VmcEncoder:
 
     def blendshapes(self, frame: Frame) -> dict[str, float]:
         arkit = {n: _clamp01(float(v)) for n, v in frame.features.items()
-                 if n in ARKIT_52 and math.isfinite(v)}
+                 if n in _ARKIT and math.isfinite(v)}
         out = dict(arkit) if self.options.arkit else {}
         if self.options.vrm:
             out.update(vrm_presets(arkit))
@@ -176,6 +177,15 @@ class VmcStats:
     send_errors: int = 0
 
 
+def resolve(host: str, port: int) -> tuple:
+    """The receiver's socket address, looked up once (not per datagram). ValueError if unknown."""
+    try:
+        family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+    except OSError as e:
+        raise ValueError(f"cannot resolve the VMC target {host}:{port}: {e}") from None
+    return family, address
+
+
 class VmcSender:
     """UDP to the receiver. A missing receiver costs nothing (on some systems a later sendto reports
     the ICMP "port unreachable" of an earlier one: counted and ignored, logged once)."""
@@ -183,13 +193,14 @@ class VmcSender:
     def __init__(self, options: VmcOptions | None = None):
         self.options = options or VmcOptions()
         self.stats = VmcStats()
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        family, self._address = resolve(self.options.host, self.options.port)
+        self._sock = socket.socket(family, socket.SOCK_DGRAM)
         self._sock.setblocking(False)
         self._warned = False
 
     def send(self, datagram: bytes) -> bool:
         try:
-            self._sock.sendto(datagram, (self.options.host, self.options.port))
+            self._sock.sendto(datagram, self._address)
         except OSError as e:  # includes BlockingIOError: a full buffer drops this frame, never blocks
             self.stats.send_errors += 1
             if not self._warned:

@@ -63,3 +63,9 @@ def test_invalid_smoothing_is_a_clear_error_not_a_traceback(captured, capsys):
     args = parse(["bridge", "unity", "--smooth", "--ALPHA", "1.5"])
     assert args.func(args) == 2
     assert "ALPHA" in capsys.readouterr().err and "unity" not in captured
+
+
+def test_unknown_vmc_host_is_a_clear_error(captured, capsys):
+    args = parse(["bridge", "vmc", "--target", "no-such-host.invalid:39539"])
+    assert args.func(args) == 2
+    assert "cannot resolve" in capsys.readouterr().err and "vmc" not in captured
