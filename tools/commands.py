@@ -1,4 +1,4 @@
-"""Subcommands of this part (see facemocap.cli.COMMAND_MODULES): ``facemocap eval``."""
+"""Subcommands of this part (see facemocap.cli.COMMAND_MODULES): ``facemocap eval``, ``facemocap eval-video``."""
 
 from __future__ import annotations
 
@@ -29,6 +29,30 @@ def _eval(args) -> int:
     return 0
 
 
+def _eval_video(args) -> int:
+    from facemocap.server.landmarks import ModelUnavailable
+    from facemocap.tools.evaluate import compare_video
+
+    try:
+        result = compare_video(Path(args.video), Path(args.reference), args.model)
+    except (FileNotFoundError, ValueError, ModelUnavailable) as e:
+        print(f"facemocap eval-video: {e}", file=sys.stderr)
+        return 2
+    if not args.series:
+        result.pop("series")
+    if args.json:
+        print(json.dumps(result, indent=1))
+        return 0
+    print(f"{Path(args.video).name}: {result['frames']} frames, face found in {result['found']}, "
+          f"peer in {result['peer_found']}, compared {result['compared']}")
+    for k, m in result["measures"].items():
+        print(f"  {k:12s} correlation {m['correlation']:+.3f}   median ours {m['ours_median']:.3f} / peer "
+              f"{m['peer_median']:.3f}   5th pct ours {m['ours_p5']:.3f} / peer {m['peer_p5']:.3f}")
+    if "nme_vs_peer_median" in result:
+        print(f"  landmark distance to the peer: median {result['nme_vs_peer_median'] * 100:.2f}% of eye-corner distance")
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("eval", help="score the product's landmarks on a labelled image set (NME, AUC, per region)",
                        description="Run the product's image -> landmarks path over SET_DIR/annotations.jsonl "
@@ -42,3 +66,14 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--per-face", action="store_true", help="with --json: include each face's NME")
     p.set_defaults(func=_eval)
+
+    v = sub.add_parser("eval-video", help="correlate our eye/mouth measures on a clip with a peer's landmarks",
+                       description="Run the product's still-image path on every frame of VIDEO and compare the "
+                                   "OpenVHead eye/mouth measures with a peer's per-frame landmarks (JSONL rows "
+                                   "{frame, points}); the peer is a reference, not ground truth.")
+    v.add_argument("video")
+    v.add_argument("--reference", required=True, help="peer landmarks, e.g. ../shared/data/videos/dlib-reference/d3.jsonl")
+    v.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
+    v.add_argument("--json", action="store_true", help="print the result as JSON")
+    v.add_argument("--series", action="store_true", help="with --json: include the per-frame series")
+    v.set_defaults(func=_eval_video)

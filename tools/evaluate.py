@@ -168,3 +168,63 @@ def format_score(s: Score, title: str) -> str:
              f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
              "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- video vs a peer
+VIDEO_MEASURES = ("leftEyeWid", "rightEyeWid", "mouthWid", "mouthLen")
+
+
+def video_measures(points: list[np.ndarray | None]) -> dict[str, np.ndarray]:
+    """The OpenVHead eye/mouth measures per frame (NaN where no face)."""
+    from facemocap.server.features import openvhead_measures
+
+    out = {k: np.full(len(points), np.nan) for k in VIDEO_MEASURES}
+    for i, p in enumerate(points):
+        if p is not None:
+            m = openvhead_measures(p)
+            for k in VIDEO_MEASURES:
+                out[k][i] = m[k]
+    return out
+
+
+def compare_video(video: Path, reference: Path, model_path: Path | None = None, max_frames: int = 10_000) -> dict:
+    """Correlate our per-frame eye/mouth measures with a peer's (e.g. dlib's) on the same clip.
+
+    Each frame goes through the product's still-image path (detect -> crop -> model), so tracker
+    filtering does not smear the comparison. The peer is a reference, not ground truth.
+    """
+    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.server.pipeline import landmarks_for_image
+
+    ref_rows = [json.loads(line) for line in reference.read_text().splitlines() if line.strip()]
+    ref = {int(r["frame"]): (None if r["points"] is None else np.asarray(r["points"], np.float64)) for r in ref_rows}
+    model = LandmarkModel.load(model_path)
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        raise FileNotFoundError(f"cannot open video {video}")
+    ours: list[np.ndarray | None] = []
+    while len(ours) < max_frames:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        r = landmarks_for_image(frame, model=model)
+        ours.append(None if r is None else np.asarray(getattr(r, "points", r), np.float64).reshape(68, 2))
+    cap.release()
+    theirs = [ref.get(i) for i in range(len(ours))]
+    a, b = video_measures(ours), video_measures(theirs)
+    both = ~np.isnan(a[VIDEO_MEASURES[0]]) & ~np.isnan(b[VIDEO_MEASURES[0]])
+    result = {"frames": len(ours), "found": int(sum(p is not None for p in ours)),
+              "peer_found": int(sum(p is not None for p in theirs)), "compared": int(both.sum()), "measures": {}}
+    for k in VIDEO_MEASURES:
+        x, y = a[k][both], b[k][both]
+        corr = float(np.corrcoef(x, y)[0, 1]) if both.sum() > 2 and x.std() > 0 and y.std() > 0 else float("nan")
+        result["measures"][k] = {"correlation": corr, "ours_median": float(np.median(x)) if x.size else float("nan"),
+                                 "peer_median": float(np.median(y)) if y.size else float("nan"),
+                                 "ours_p5": float(np.percentile(x, 5)) if x.size else float("nan"),
+                                 "peer_p5": float(np.percentile(y, 5)) if y.size else float("nan")}
+    if both.any():   # landmark distance to the peer, per frame, over its outer-eye-corner distance
+        d = [float(point_errors(o, t).mean()) for o, t, k in zip(ours, theirs, both) if k]
+        result["nme_vs_peer_median"] = float(np.median(d))
+    result["series"] = {"ours": {k: [None if np.isnan(v) else round(float(v), 4) for v in a[k]] for k in VIDEO_MEASURES},
+                        "peer": {k: [None if np.isnan(v) else round(float(v), 4) for v in b[k]] for k in VIDEO_MEASURES}}
+    return result

@@ -1,8 +1,9 @@
 """Render the synthetic training set: model-ready crops of rendered faces, with labels.
 
-Each sample is one face from ``facemocap.synth`` cut out with the shared crop transform
-(``facemocap.server.crop``), jittered the way the runtime's crops are off, converted to gray and
-resampled to the model's input size. Stored per sample:
+Each render of a random face from ``facemocap.synth`` is cut out twice with the shared crop
+transform (``facemocap.server.crop``), jittered the way the runtime's crops are off (once like the
+tracker, once like a detector re-acquire), converted to gray and resampled to the model's input
+size. Stored per sample:
 
 - ``images``  (N, S, S) uint8 gray crops
 - ``points``  (N, 68, 2) float32 landmarks in crop-normalised coordinates (0..1 across the crop)
@@ -13,7 +14,7 @@ Negatives (``conf`` 0) are crops the tracker must reject: far-off crops, half fa
 only, and crops at the wrong scale. Everything is deterministic per (seed, split, index), so a
 shard can be re-rendered alone, and finished shards are skipped: the job resumes where it died.
 
-    python -m facemocap.tools.render_dataset --out data/synth-v1 --count 120000 --workers 2
+    python -m facemocap.tools.render_dataset --out data/synth-v1 --count 60000 --workers 2
 """
 
 from __future__ import annotations
@@ -33,80 +34,91 @@ import numpy as np
 # ----------------------------------------------------------------------------- config
 INPUT_SIZE = 80          # S: model input side in pixels
 CROP_SCALE = 1.5         # crop side = CROP_SCALE x max(w, h) of the tight 68-point box
-SHARD = 1000             # samples per shard file
-NEGATIVE_FRACTION = 0.15 # share of samples that are negatives
-DETECT_FRACTION = 0.5    # positives cropped like a detector re-acquire (vs. tracker from last frame)
-CANVAS = 160             # render size for positives (face_px below keeps the crop mostly inside)
-FACE_PX = (48, 96)       # rendered face size range, pixels (the crop then rescales it to S)
-NEG_CANVAS = 256         # negatives need room around the face for far-off / background crops
-NEG_FACE_PX = (40, 80)
+SHARD = 500              # renders per shard file (each render gives CROPS_PER_RENDER samples)
+CROPS_PER_RENDER = 2     # two crop placements per render: rendering costs ~100x more than cropping
+NEGATIVE_FRACTION = 0.15 # share of renders whose crops are negatives
+CANVAS = 128             # render size (the cost grows with the face size, less with the canvas)
+FACE_PX = (40, 62)       # tight-box width of the rendered face; the 80 px crop then resamples ~1:1
+NEG_FACE_PX = (26, 44)   # negatives: a smaller face, placed off-centre to leave background around it
 SPLITS = {"train": 0, "val": 1}
-INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open",
+INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
 KIND_TRACK, KIND_DETECT, KIND_NEGATIVE = 0, 1, 2
 # -----------------------------------------------------------------------------
 
 
-def crop_sample(img: np.ndarray, pts: np.ndarray, center, side: float, angle: float, size: int):
-    """Gray crop and crop-normalised points for one crop placement."""
+def crop_sample(gray: np.ndarray, pts: np.ndarray, center, side: float, angle: float, size: int):
+    """Crop and crop-normalised points for one crop placement."""
     from facemocap.server.crop import crop, crop_matrix, to_crop
 
     m = crop_matrix(center, side, angle, size)
-    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
     return crop(gray, m, size), (to_crop(pts, m) / size).astype(np.float32)
 
 
-def make_sample(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE):
-    """One training sample, fully determined by (seed, split, index)."""
+def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator, crop_scale: float):
+    """(center, side, angle, shift, scale, angle_err) of one crop of the given kind.
+
+    Positives are off the way the runtime's crops are: the tracker's crop comes from the previous
+    frame's landmarks (small shift/scale error, levelled by the eye line); a re-acquire's crop comes
+    from the detector's box (larger error, no roll). Negatives are placements the tracker must
+    reject: far off (half a face or background only), far too large or far too small.
+    """
     from facemocap.server.crop import box_of, eye_line_angle
+
+    x0, y0, x1, y1 = box_of(pts)
+    box_c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    box_side = max(x1 - x0, y1 - y0)
+    nominal = crop_scale * box_side
+    direction = rng.uniform(0, 2 * np.pi)
+    unit = np.array([np.cos(direction), np.sin(direction)])
+    if kind == KIND_TRACK:
+        shift, scale, angle_err = abs(rng.normal(0, 0.04)), np.exp(rng.normal(0, 0.06)), rng.normal(0, 6)
+        return box_c + shift * box_side * unit, nominal * scale, eye_line_angle(pts) + angle_err, shift, scale, angle_err
+    if kind == KIND_DETECT:
+        shift, scale, angle_err = abs(rng.normal(0, 0.07)), np.exp(rng.uniform(-0.22, 0.22)), rng.normal(0, 12)
+        return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
+    what, angle_err = rng.integers(3), rng.normal(0, 20)
+    if what == 0:     # far off: a crop of a plausible face size whose centre is away from this face
+        side = crop_scale * rng.uniform(40, 64)
+        for _ in range(20):   # prefer centres inside the canvas, at least 0.55 crop sides away
+            c = rng.uniform(0.2, 0.8, 2) * canvas
+            if np.linalg.norm(c - box_c) >= 0.55 * side:
+                break
+        shift = float(np.linalg.norm(c - box_c) / box_side)
+        return c, side, angle_err, shift, side / nominal, angle_err
+    if what == 1:     # far too large: a small face among background
+        shift, scale = rng.uniform(0.0, 0.4), rng.uniform(2.6, 4.0)
+    else:             # far too small: a close-up of part of the face
+        shift, scale = rng.uniform(0.1, 0.5), rng.uniform(0.3, 0.45)
+    return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
+
+
+def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE):
+    """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index)."""
     from facemocap.synth import render, sample_face
 
     rng = np.random.default_rng([seed, SPLITS[split], index])
     negative = rng.random() < NEGATIVE_FRACTION
     params = sample_face(rng)
     if negative:
-        canvas, face_px = NEG_CANVAS, int(rng.integers(*NEG_FACE_PX))
-        center = (canvas / 2 + rng.uniform(-0.3, 0.3) * canvas, canvas / 2 + rng.uniform(-0.3, 0.3) * canvas)
+        face_px = int(rng.integers(*NEG_FACE_PX))
+        center = tuple(CANVAS / 2 + rng.choice([-1, 1], 2) * rng.uniform(0.2, 0.32, 2) * CANVAS)
+        kinds = [KIND_NEGATIVE] * CROPS_PER_RENDER
     else:
-        canvas, face_px = CANVAS, int(rng.integers(*FACE_PX))
-        center = (canvas / 2 + rng.normal(0, 4), canvas / 2 + rng.normal(0, 4))
-    img, pts, info = render(params, width=canvas, height=canvas, face_px=face_px, center=center, rng=rng)
+        face_px = int(rng.integers(*FACE_PX))
+        center = tuple(CANVAS / 2 + rng.normal(0, 4, 2))
+        kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
+    img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
     pts = np.asarray(pts, np.float32)
-
-    x0, y0, x1, y1 = box_of(pts)
-    box_c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    box_side = max(x1 - x0, y1 - y0)
-    nominal = crop_scale * box_side
-    if negative:
-        kind, conf = KIND_NEGATIVE, 0.0
-        what = rng.integers(3)
-        if what == 0:    # far off: half a face at the crop edge, or none (background only)
-            shift, scale = rng.uniform(0.55, 1.6), np.exp(rng.uniform(-0.3, 0.3))
-        elif what == 1:  # far too large a crop: a small face among background
-            shift, scale = rng.uniform(0.0, 0.4), rng.uniform(2.6, 4.0)
-        else:            # far too small a crop: a close-up of part of the face
-            shift, scale = rng.uniform(0.1, 0.5), rng.uniform(0.3, 0.45)
-        angle_err = rng.normal(0, 20)
-        angle = angle_err
-    elif rng.random() < DETECT_FRACTION:
-        # Re-acquire: the detector's box gives centre and size roughly, and no roll.
-        kind, conf = KIND_DETECT, 1.0
-        shift, scale = abs(rng.normal(0, 0.07)), np.exp(rng.uniform(-0.22, 0.22))
-        angle_err = rng.normal(0, 12)
-        angle = angle_err
-    else:
-        # Tracking: crop from the previous frame's landmarks, off by the face's motion since then.
-        kind, conf = KIND_TRACK, 1.0
-        shift, scale = abs(rng.normal(0, 0.04)), np.exp(rng.normal(0, 0.06))
-        angle_err = rng.normal(0, 6)
-        angle = eye_line_angle(pts) + angle_err
-    direction = rng.uniform(0, 2 * np.pi)
-    center = box_c + shift * box_side * np.array([np.cos(direction), np.sin(direction)])
-    image, points = crop_sample(img, pts, center, nominal * scale, angle, size)
-
-    values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
-    row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
-    return image, points, np.float32(conf), row
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    out = []
+    for kind in kinds:
+        c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
+        image, points = crop_sample(gray, pts, c, side, angle, size)
+        values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
+        row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
+        out.append((image, points, np.float32(kind != KIND_NEGATIVE), row))
+    return out
 
 
 def shard_path(out: Path, split: str, shard: int) -> Path:
@@ -120,12 +132,8 @@ def render_shard(job: tuple) -> tuple[str, int, float]:
     t0 = time.perf_counter()
     start = shard * SHARD
     n = min(SHARD, count - start)
-    images = np.empty((n, size, size), np.uint8)
-    points = np.empty((n, 68, 2), np.float32)
-    conf = np.empty((n,), np.float32)
-    info = np.empty((n, len(INFO_KEYS)), np.float32)
-    for j in range(n):
-        images[j], points[j], conf[j], info[j] = make_sample(seed, split, start + j, size, crop_scale)
+    samples = [s for j in range(n) for s in make_samples(seed, split, start + j, size, crop_scale)]
+    images, points, conf, info = (np.stack(v) for v in zip(*samples))
     path = shard_path(Path(out), split, shard)
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, images=images, points=points, conf=conf, info=info)
@@ -164,7 +172,7 @@ def progress(done: int, total: int, t0: float, rendered: int) -> None:
     rate = rendered / max(time.perf_counter() - t0, 1e-9)
     left = (total - done) / max(rate, 1e-9)
     bar = "#" * int(30 * done / max(total, 1))
-    sys.stderr.write(f"\r[{bar:<30}] {done}/{total} samples  {rate:6.0f}/s  eta {left / 60:5.1f} min")
+    sys.stderr.write(f"\r[{bar:<30}] {done}/{total} renders  {rate:6.1f}/s  eta {left / 60:5.1f} min")
     sys.stderr.flush()
 
 
@@ -173,7 +181,8 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
     shards = range((count + SHARD - 1) // SHARD)
     todo = [s for s in shards if not shard_path(out, split, s).exists()]
     done = count - sum(min(SHARD, count - s * SHARD) for s in todo)
-    print(f"{split}: {count} samples in {len(shards)} shards, {len(todo)} to render", file=sys.stderr)
+    print(f"{split}: {count} renders ({count * CROPS_PER_RENDER} samples) in {len(shards)} shards, "
+          f"{len(todo)} to render", file=sys.stderr)
     t0, rendered = time.perf_counter(), 0
     jobs = [(str(out), split, s, seed, size, crop_scale, count) for s in todo]
     pool = Pool(workers) if workers > 1 else None
@@ -195,8 +204,8 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=Path("data/synth-v1"))
-    ap.add_argument("--count", type=int, default=120_000, help="training samples")
-    ap.add_argument("--val-count", type=int, default=2_000)
+    ap.add_argument("--count", type=int, default=60_000, help="training renders (x CROPS_PER_RENDER samples)")
+    ap.add_argument("--val-count", type=int, default=1_000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
     ap.add_argument("--size", type=int, default=INPUT_SIZE)
@@ -206,7 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"input_size": args.size, "crop_scale": args.crop_scale, "seed": args.seed, "shard": SHARD,
             "count": args.count, "val_count": args.val_count, "info_keys": list(INFO_KEYS),
-            "negative_fraction": NEGATIVE_FRACTION, "detect_fraction": DETECT_FRACTION,
+            "negative_fraction": NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
+            "canvas": CANVAS, "face_px": list(FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():

@@ -24,6 +24,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from facemocap.tools.render_dataset import INFO_KEYS
+
 # ----------------------------------------------------------------------------- config
 data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
 out = "runs/lm-v1"           # checkpoint folder
@@ -227,7 +229,7 @@ def evaluate(net: LandmarkNet, val: dict[str, np.ndarray]) -> dict[str, float]:
     pred, conf = np.concatenate(preds), np.concatenate(confs)
     pos = val["conf"] > 0.5
     errors = nme(pred[pos], val["points"][pos])
-    kind = val["info"][pos, 6]
+    kind = val["info"][pos, INFO_KEYS.index("kind")]
     return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
             "nme_track": float(errors[kind == 0].mean()) if (kind == 0).any() else float("nan"),
             "nme_detect": float(errors[kind == 1].mean()) if (kind == 1).any() else float("nan"),

@@ -1,0 +1,99 @@
+"""The model pipeline end to end in seconds: render -> train a few steps -> resume -> export -> load.
+
+Small on purpose (a few dozen renders, a few steps): it proves the pieces fit together and keep
+fitting, not that the model is good (docs/model.md has those numbers).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import onnx
+import pytest
+
+torch = pytest.importorskip("torch", reason="training needs the train extra (pip install -e '.[train]')")
+
+from facemocap.server.landmarks import LandmarkModel  # noqa: E402
+from facemocap.tools import export_onnx, render_dataset, train_landmarks  # noqa: E402
+from facemocap.tools.train_landmarks import FLIP_68, augment, hflip, wing_loss  # noqa: E402
+
+
+def test_flip_table_mirrors_left_and_right():
+    assert FLIP_68[36] == 45 and FLIP_68[48] == 54 and FLIP_68[0] == 16 and FLIP_68[30] == 30
+    assert FLIP_68[60] == 64 and FLIP_68[66] == 66 and FLIP_68[17] == 26
+
+
+def test_hflip_moves_points_with_the_pixels():
+    s = 80
+    image = np.zeros((s, s), np.uint8)
+    image[30, 10] = 255                       # the pixel under point 36 (left eye outer corner)
+    points = np.zeros((68, 2), np.float32)
+    points[36] = (10 / s, 30 / s)
+    flipped, fp = hflip(image, points)
+    y, x = np.unravel_index(np.argmax(flipped), flipped.shape)
+    assert (x, y) == (s - 1 - 10, 30)
+    assert np.allclose(fp[45] * s, (x, y))    # it is now the right eye's outer corner
+
+
+def test_augment_keeps_labels_on_the_image():
+    """A bright dot drawn at the landmarks must stay under the augmented landmarks (flip, warp)."""
+    rng = np.random.default_rng(0)
+    n, s = 32, 80
+    where = rng.uniform(0.25, 0.75, (n, 1, 2)).astype(np.float32)
+    points = np.repeat(where, 68, axis=1)     # all 68 at the dot, so the flip's reordering is moot
+    images = np.full((n, s, s), 60, np.uint8)
+    for i in range(n):
+        x, y = (where[i, 0] * s).astype(int)
+        images[i, y - 1:y + 2, x - 1:x + 2] = 255
+    out, out_pts = augment(images, points, np.ones(n, np.float32), rng)
+    assert out.shape == images.shape and out.dtype == np.uint8
+    moved = np.abs(out_pts[:, 0] - where[:, 0]).max(axis=1) > 0.02
+    assert moved.any()                        # flips and warps happened
+    hits = 0
+    for i in range(n):
+        y0, x0 = np.unravel_index(np.argmax(out[i]), out[i].shape)
+        hits += bool(np.abs(np.array([x0, y0]) - out_pts[i, 0] * s).max() < 3.0)
+    assert hits >= n - 4                      # an occluding patch may hide the odd dot
+
+
+def test_wing_loss_is_zero_at_the_target_and_grows():
+    t = torch.zeros(1, 68, 2)
+    assert wing_loss(t, t, 10, 2).item() == 0
+    small, large = (wing_loss(t + d, t, 10, 2).item() for d in (0.5, 20.0))
+    assert 0 < small < large
+
+
+def test_render_train_resume_export_load(tmp_path):
+    data, run = tmp_path / "data", tmp_path / "run"
+    cli = ["--out", str(data), "--count", "6", "--val-count", "4", "--workers", "1"]
+    render_dataset.main(cli)
+    n = 6 * render_dataset.CROPS_PER_RENDER
+    with np.load(data / "train" / "shard_00000.npz") as z:
+        assert z["images"].shape == (n, 80, 80) and z["points"].shape == (n, 68, 2)
+        assert set(np.unique(z["conf"])) <= {0.0, 1.0}
+        first = z["images"].copy()
+    # deterministic per index: a re-render of the same shard is identical
+    (data / "train" / "shard_00000.npz").unlink()
+    render_dataset.main(cli)
+    with np.load(data / "train" / "shard_00000.npz") as z:
+        assert np.array_equal(z["images"], first)
+
+    args = [f"--data={data}", f"--out={run}", "--batch_size=8", "--log_every=1", "--eval_every_s=1e9"]
+    train_landmarks.main(args + ["--max_steps=2"])
+    train_landmarks.main(args + ["--max_steps=4"])         # resumes from the checkpoint
+    state = torch.load(run / "ckpt.pt", weights_only=False)
+    assert state["step"] == 4 and state["seen"] == 32 and state["train_samples"] == n
+
+    card = export_onnx.export(run / "ckpt.pt", run / "lm.onnx")
+    assert card["onnx_vs_torch_max_abs"] < export_onnx.TOLERANCE
+    meta = {p.key: p.value for p in onnx.load(str(run / "lm.onnx")).metadata_props}
+    assert meta["facemocap.input_size"] == "80" and meta["facemocap.channels"] == "gray"
+    assert meta["facemocap.training_data"].startswith("sha256:")
+    assert json.loads((run / "lm.json").read_text())["training"]["steps"] == 4
+
+    model = LandmarkModel.load(run / "lm.onnx")             # the runtime reads our metadata
+    image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    result = model.predict(image, (80, 60), 90.0, 0.0)
+    assert result.points.shape == (68, 2) and np.isfinite(result.points).all()
+    assert 0.0 <= result.face_confidence <= 1.0
