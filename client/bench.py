@@ -54,6 +54,7 @@ class BenchOptions:
     scenario_subscribers: int = 16        # N for the stalled / churn / queue scenarios
     duration_s: float = 5.0
     warmup_s: float = 1.0
+    settle_s: float = 180.0                  # wait up to this long for the daemon to reach its source rate
     connect: tuple[str, int] | None = None   # an already running daemon instead of starting one
     daemon_pid: int | None = None            # its pid, for CPU% / RSS in --connect mode
     serve_args: list[str] = field(default_factory=list)
@@ -303,6 +304,27 @@ def daemon_info(host: str, port: int) -> dict | None:
         return None
 
 
+def wait_for_source_rate(host: str, port: int, timeout_s: float, daemon: "Daemon | None") -> dict:
+    """Wait until the daemon sustains its source's rate (a synthetic source renders its loop once
+    before it can, a model may still be warming up): ``fps >= 0.95 x source fps`` twice in a row."""
+    t0, streak, info = time.monotonic(), 0, None
+    while time.monotonic() - t0 < timeout_s:
+        if daemon:
+            daemon.check_alive()
+        info = daemon_info(host, port)
+        fps, source = (info or {}).get("fps"), _source_fps(info)
+        if not isinstance(fps, (int, float)) or not source:
+            return {"reached": None, "waited_s": round(time.monotonic() - t0, 1),
+                    "reason": "the daemon reports no fps / source fps"}
+        streak = streak + 1 if fps >= 0.95 * source else 0
+        if streak >= 2:
+            return {"reached": True, "waited_s": round(time.monotonic() - t0, 1), "fps": fps}
+        time.sleep(1.0)
+    fps = (info or {}).get("fps")
+    log.warning("the daemon did not reach its source rate in %.0f s (%s fps): measuring anyway", timeout_s, fps)
+    return {"reached": False, "waited_s": round(time.monotonic() - t0, 1), "fps": fps}
+
+
 def _source_fps(info: dict | None) -> float | None:
     if not info:
         return None
@@ -527,6 +549,9 @@ def run_bench(opts: BenchOptions) -> dict:
             daemon.wait_listening()
             host, port, pid = "127.0.0.1", daemon.port, daemon.pid
         monitor = ProcessMonitor(pid)
+        if opts.settle_s > 0:
+            log.info("waiting up to %.0f s for the daemon to reach its source rate", opts.settle_s)
+            report["settle"] = wait_for_source_rate(host, port, opts.settle_s, daemon)
         for scenario, n in plan(opts):
             log.info("measuring %s with %d subscriber(s) for %.1f s", scenario, n, opts.duration_s)
             if daemon:
@@ -562,6 +587,10 @@ def format_table(report: dict) -> str:
             f"{_f(c['daemon']['rss_mb'], '{:.0f}'):>6} | {_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')}")
         for err in c.get("errors", []):
             lines.append(f"    ! {err}")
+    settle = report.get("settle") or {}
+    if settle.get("reached") is False:
+        lines.append(f"! the daemon had not reached its source rate after {settle['waited_s']:.0f} s "
+                     f"({_f(settle.get('fps'), '{:.1f}')} fps): figures are below its steady state")
     info = report.get("daemon_info") or {}
     if info.get("degraded"):
         lines.append(f"! the daemon was DEGRADED: {info['degraded']}")
@@ -633,7 +662,7 @@ def options_from_args(a: argparse.Namespace) -> BenchOptions:
     fps = a.fps if a.fps is not None else (60.0 if a.source == "synthetic" else None)
     return BenchOptions(source=a.source, fps=fps or None, no_pace=a.no_pace, subscribers=a.subscribers, scenarios=a.scenarios,
                         scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
-                        warmup_s=a.warmup, connect=a.connect, daemon_pid=a.daemon_pid,
+                        warmup_s=a.warmup, settle_s=a.settle, connect=a.connect, daemon_pid=a.daemon_pid,
                         serve_args=a.serve_arg, peers=a.peers, peers_video=a.peers_video,
                         peers_frames=a.peers_frames, peers_python=a.peers_python, peers_model=a.peers_model)
 
@@ -665,6 +694,8 @@ def register(sub) -> None:
                    help="subscribers in the stalled/churn/queue scenarios (default 16)")
     p.add_argument("--duration", type=float, default=5.0, help="seconds measured per configuration")
     p.add_argument("--warmup", type=float, default=1.0, help="seconds discarded before each measurement")
+    p.add_argument("--settle", type=float, default=180.0, metavar="S",
+                   help="first wait up to S seconds for the daemon to sustain its source rate (0: don't)")
     p.add_argument("--connect", type=_host_port, metavar="HOST:PORT", help="bench a running daemon")
     p.add_argument("--daemon-pid", type=int, help="with --connect: its pid, for CPU%% and RSS")
     p.add_argument("--serve-arg", action="append", default=[], metavar="ARG",

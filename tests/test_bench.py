@@ -180,3 +180,15 @@ def test_goals_are_judged_from_the_figures_and_unmeasured_ones_say_so():
     verdict = {g["goal"].split(" (")[0]: g["met"] for g in bench.evaluate_goals(report)}
     assert verdict["tracked-frame processing <= 2.5 ms median"] is None
     assert verdict["faster than MediaPipe face mesh"] is None
+
+
+def test_waits_for_the_daemon_to_sustain_its_source_rate(monkeypatch):
+    infos = iter([{"fps": 20.0}, {"fps": 58.0}, {"fps": 40.0}, {"fps": 58.0}, {"fps": 59.5}, {"fps": 10.0}])
+    monkeypatch.setattr(bench, "daemon_info", lambda h, p: {**next(infos), "source": {"fps": 60.0}})
+    monkeypatch.setattr(bench.time, "sleep", lambda s: None)
+    out = bench.wait_for_source_rate("127.0.0.1", 1, timeout_s=60, daemon=None)
+    assert out["reached"] is True and out["fps"] == 59.5          # two good readings in a row
+    monkeypatch.setattr(bench, "daemon_info", lambda h, p: {"fps": 12.0, "source": {"fps": 60.0}})
+    assert bench.wait_for_source_rate("127.0.0.1", 1, timeout_s=0.05, daemon=None)["reached"] is False
+    monkeypatch.setattr(bench, "daemon_info", lambda h, p: None)  # nothing to judge by: do not wait
+    assert bench.wait_for_source_rate("127.0.0.1", 1, timeout_s=60, daemon=None)["reached"] is None
