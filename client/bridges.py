@@ -19,20 +19,23 @@ from facemocap.protocol.frame import Frame
 log = logging.getLogger("facemocap.bridge")
 
 
-def daemon_frames(host: str, port: int, *, fields: list[str] | None = None,
+def daemon_frames(host: str, port: int, *, token: str | None = None, fields: list[str] | None = None,
                   stop: threading.Event | None = None, backoff_s: tuple[float, float] = (0.25, 5.0),
                   timeout_s: float = 5.0) -> Iterator[Frame]:
     """Frames from the daemon, latest-wins, until ``stop`` is set (checked at each frame and each retry;
     a running daemon publishes every captured frame, face or not): reconnects with backoff whenever the
     daemon is unreachable or goes away, and logs each change of state once. ``fields``: the frame
-    fields the bridge uses (the daemon then sends only those)."""
-    from facemocap.client import Client, RpcError
+    fields the bridge uses (the daemon then sends only those). A refusal that retrying cannot fix (a
+    wrong token, an unknown field) is raised as ``RpcError``."""
+    from facemocap.client import Client, RpcError, StatusCode
+
+    transient = (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED)
 
     stop = stop or threading.Event()
     delay, state = backoff_s[0], None
     while not stop.is_set():
         try:
-            with Client(host, port, timeout=timeout_s) as c:
+            with Client(host, port, token=token, timeout=timeout_s) as c:
                 for frame in c.subscribe(policy="latest", fields=fields):
                     if state != "up":
                         state, delay = "up", backoff_s[0]
@@ -41,7 +44,11 @@ def daemon_frames(host: str, port: int, *, fields: list[str] | None = None,
                     if stop.is_set():
                         return
             why = "it ended the subscription"
-        except (RpcError, OSError) as e:
+        except RpcError as e:
+            if e.code not in transient:
+                raise
+            why = str(e)
+        except OSError as e:
             why = str(e)
         if state != "down":
             state = "down"
@@ -75,9 +82,7 @@ def _unity(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"facemocap bridge unity: {e}", file=sys.stderr)
         return 2
-    stats = run_unity_bridge(args.host, args.port, options)
-    log.info("unity bridge stopped: %s", stats)
-    return 0
+    return _run("unity", run_unity_bridge, args, options)
 
 
 def _vmc(args: argparse.Namespace) -> int:
@@ -91,8 +96,18 @@ def _vmc(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"facemocap bridge vmc: {e}", file=sys.stderr)
         return 2
-    stats = run_vmc_bridge(args.host, args.port, options)
-    log.info("vmc bridge stopped: %s", stats)
+    return _run("vmc", run_vmc_bridge, args, options)
+
+
+def _run(name: str, bridge, args: argparse.Namespace, options) -> int:
+    from facemocap.client import RpcError
+
+    try:
+        stats = bridge(args.host, args.port, options, token=args.token)
+    except RpcError as e:
+        print(f"facemocap bridge {name}: the daemon at {args.host}:{args.port} refused: {e}", file=sys.stderr)
+        return 3
+    log.info("%s bridge stopped: %s", name, stats)
     return 0
 
 
@@ -105,6 +120,7 @@ def register(sub) -> None:
     def daemon_args(p: argparse.ArgumentParser) -> None:
         p.add_argument("--host", default="127.0.0.1", help="daemon host (default 127.0.0.1)")
         p.add_argument("--port", type=int, default=DEFAULT_PORT, help=f"daemon port (default {DEFAULT_PORT})")
+        p.add_argument("--token", default=None, help="shared token, if the daemon was started with one")
 
     u = kinds.add_parser("unity", help="OpenVHead-compatible Unity scene (TCP client of its port 1755)",
                          description="Feeds an OpenVHead Unity scene (SocketServer.cs) unchanged. "

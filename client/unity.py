@@ -354,14 +354,15 @@ class UnityLink:
 
 
 def run_unity_bridge(daemon_host: str, daemon_port: int, options: UnityOptions | None = None,
-                     stop: threading.Event | None = None, frames: Iterable[Frame] | None = None) -> LinkStats:
+                     stop: threading.Event | None = None, frames: Iterable[Frame] | None = None,
+                     token: str | None = None) -> LinkStats:
     """Subscribe to the daemon (latest-wins) and feed Unity until ``stop`` is set (or ``frames`` ends).
     ``frames`` replaces the subscription (tests, recordings)."""
     options = options or UnityOptions()
     encoder, link = UnityEncoder(options), UnityLink(options)
     if frames is None:
         from facemocap.client.bridges import daemon_frames
-        frames = daemon_frames(daemon_host, daemon_port, fields=UNITY_FIELDS, stop=stop)
+        frames = daemon_frames(daemon_host, daemon_port, token=token, fields=UNITY_FIELDS, stop=stop)
     try:
         for frame in frames:
             if stop is not None and stop.is_set():

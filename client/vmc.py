@@ -216,14 +216,15 @@ class VmcSender:
 
 
 def run_vmc_bridge(daemon_host: str, daemon_port: int, options: VmcOptions | None = None,
-                   stop: threading.Event | None = None, frames: Iterable[Frame] | None = None) -> VmcStats:
+                   stop: threading.Event | None = None, frames: Iterable[Frame] | None = None,
+                   token: str | None = None) -> VmcStats:
     """Subscribe to the daemon (latest-wins) and send one bundle per face frame until ``stop``."""
     options = options or VmcOptions()
     encoder, sender = VmcEncoder(options), VmcSender(options)
     log.info("sending VMC to %s:%d", options.host, options.port)
     if frames is None:
         from facemocap.client.bridges import daemon_frames
-        frames = daemon_frames(daemon_host, daemon_port, fields=VMC_FIELDS, stop=stop)
+        frames = daemon_frames(daemon_host, daemon_port, token=token, fields=VMC_FIELDS, stop=stop)
     try:
         for frame in frames:
             if stop is not None and stop.is_set():

@@ -19,8 +19,10 @@ def parse(argv):
 @pytest.fixture
 def captured(monkeypatch):
     calls = {}
-    monkeypatch.setattr(unity, "run_unity_bridge", lambda h, p, o: calls.update(unity=(h, p, o)) or unity.LinkStats())
-    monkeypatch.setattr(vmc, "run_vmc_bridge", lambda h, p, o: calls.update(vmc=(h, p, o)) or vmc.VmcStats())
+    monkeypatch.setattr(unity, "run_unity_bridge",
+                        lambda h, p, o, token: calls.update(unity=(h, p, o), token=token) or unity.LinkStats())
+    monkeypatch.setattr(vmc, "run_vmc_bridge",
+                        lambda h, p, o, token: calls.update(vmc=(h, p, o), token=token) or vmc.VmcStats())
     return calls
 
 
@@ -44,8 +46,10 @@ def test_unity_options(captured):
 
 
 def test_vmc_options(captured):
-    args = parse(["bridge", "vmc", "--target", "127.0.0.1:39540", "--head-position", "camera", "--no-vrm"])
+    args = parse(["bridge", "vmc", "--target", "127.0.0.1:39540", "--head-position", "camera", "--no-vrm",
+                  "--token", "s3cret"])
     args.func(args)
+    assert captured["token"] == "s3cret"
     _, _, o = captured["vmc"]
     assert (o.host, o.port, o.head_position, o.arkit, o.vrm) == ("127.0.0.1", 39540, "camera", True, False)
 
@@ -69,3 +73,17 @@ def test_unknown_vmc_host_is_a_clear_error(captured, capsys):
     args = parse(["bridge", "vmc", "--target", "no-such-host.invalid:39539"])
     assert args.func(args) == 2
     assert "cannot resolve" in capsys.readouterr().err and "vmc" not in captured
+
+
+def test_a_daemon_refusing_the_bridge_is_one_line_exit_3(capsys):
+    from facemocap.protocol.frame import FrameCodec
+    from facemocap.server.transport import FrameServer, ServerOptions
+
+    server = FrameServer(ServerOptions(port=0, token="right"), codec=FrameCodec([], [])).start()
+    try:
+        args = parse(["bridge", "vmc", "--port", str(server.port), "--token", "wrong"])
+        assert args.func(args) == 3
+    finally:
+        server.close()
+    err = capsys.readouterr().err
+    assert "refused" in err and len(err.strip().splitlines()) == 1
