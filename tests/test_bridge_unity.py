@@ -635,3 +635,35 @@ def test_stuck_unity_never_slows_the_daemon_or_other_subscribers(daemon, unity):
     stats = finish()
     assert stats.dropped_stalled > 0                       # the bridge dropped for the stuck engine
     assert np.median(lags) <= 3                            # the other subscriber stayed fresh
+
+
+# --- on the synthetic face's true landmarks (a realistic face, not a hand-made one) -----------
+
+def test_both_bridges_follow_the_synthetic_faces_true_pose_and_eyes():
+    from facemocap.client.vmc import unity_head
+    from facemocap.server.pose import euler_from_rotation
+    from facemocap.synth.animation import SyntheticFace
+
+    face = SyntheticFace(fps=4)                          # 24 frames over the 6 s loop
+    for i in (1, 4, 9, 13, 19, 22):
+        _, truth = face.frame(i)
+        lm = truth["landmarks"]
+        frame = Frame(frame_id=i, t_capture_ns=0, face=True, image_size=SIZE, landmarks=lm,
+                      pose=PoseEstimator().estimate(lm, SIZE))
+        v = parse_like_unity(UnityEncoder().encode(frame))
+        assert_plausible(v)
+        # Unity message: the seed's quaternion, relative to frontal, turns the way the face turned
+        w, x, y, z = v[3:7]
+        r = cv2.Rodrigues(np.array([x, y, z]) * 2 * np.arccos(np.clip(w, -1, 1)) / max(np.sqrt(1 - w * w), 1e-9))[0]
+        yaw, pitch, _ = euler_from_rotation(r)
+        assert yaw == pytest.approx(truth["yaw"], abs=8)
+        if abs(truth["pitch"]) >= 5:   # the seed's six-point model is rough in pitch (~8 deg off here)
+            assert np.sign(pitch) == np.sign(truth["pitch"])
+        # VMC: turning towards the image's right (yaw > 0, the user's left) swings the avatar's forward to -x
+        _, (qx, qy, qz, qw) = unity_head(frame.pose.rvec, frame.pose.translation)
+        u = np.array([qx, qy, qz])
+        fwd = np.array([0, 0, 1.0]) + 2 * np.cross(u, np.cross(u, [0, 0, 1.0]) + qw * np.array([0, 0, 1.0]))
+        assert np.sign(fwd[0]) == -np.sign(truth["yaw"]) and np.sign(fwd[1]) == np.sign(truth["pitch"])
+        # eyes: leftEyeWid is the eye on the image's left (the renderer's "left" too)
+        for value, opened in ((v[7], truth["eye_open_left"]), (v[8], truth["eye_open_right"])):
+            assert (value < 0.05) if opened < 0.1 else (value > 0.15)
