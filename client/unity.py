@@ -26,7 +26,7 @@ import select
 import socket
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Callable, Iterable
 
 import numpy as np
@@ -167,6 +167,8 @@ class UnityEncoder:
             if frame.pose is None:
                 raise ValueError("frame has no pose")
             return np.asarray(frame.pose.translation) * SEED_UNITS_PER_MM, tuple(frame.pose.quaternion)
+        if frame.landmarks is None:
+            raise ValueError("frame has no landmarks for the seed pose")
         rvec, tvec = seed_pose(frame.landmarks, frame.image_size)
         q = quaternion_from_rvec(rvec)
         if self.options.continuous_quaternion:
@@ -178,8 +180,10 @@ class UnityEncoder:
         feats = frame.features
         if all(n in feats and math.isfinite(feats[n]) for n in OPENVHEAD_NAMES):
             values = {n: feats[n] for n in OPENVHEAD_NAMES}
-        else:
+        elif frame.landmarks is not None:
             values = openvhead_measures(frame.landmarks)
+        else:
+            raise ValueError("frame has neither the OpenVHead measures nor landmarks")
         o = self.options
         out = []
         for name in OPENVHEAD_NAMES:
@@ -193,7 +197,7 @@ class UnityEncoder:
         return out
 
     def encode(self, frame: Frame) -> bytes | None:
-        if not frame.face or frame.landmarks is None:
+        if not frame.face:
             return None
         try:
             t, q = self.pose(frame)

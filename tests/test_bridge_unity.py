@@ -328,6 +328,20 @@ def test_filtered_pose_without_pose_is_skipped_not_sent():
     assert UnityEncoder(UnityOptions(pose="filtered")).encode(make_frame()) is None
 
 
+def test_face_without_landmarks_is_skipped_and_said_once(caplog):
+    enc = UnityEncoder()
+    frame = make_frame()
+    frame.landmarks = None                       # e.g. a daemon without its landmark model
+    with caplog.at_level("WARNING", logger="facemocap.bridge.unity"):
+        assert enc.encode(frame) is None and enc.encode(frame) is None
+    assert len(caplog.records) == 1 and "no landmarks" in caplog.records[0].getMessage()
+    # the filtered pose with the daemon's measures needs no landmarks
+    frame = make_frame(with_pose=True, features={"leftEyeWid": 0.2, "rightEyeWid": 0.2, "mouthWid": 0.1,
+                                                 "mouthLen": 0.3})
+    frame.landmarks = None
+    assert parse_like_unity(UnityEncoder(UnityOptions(pose="filtered")).encode(frame))[7:] == [0.2, 0.2, 0.1, 0.3]
+
+
 def test_options_are_validated():
     with pytest.raises(ValueError):
         UnityOptions(pose="kalman")
