@@ -74,6 +74,9 @@ def hairline(look, theta_deg):
                       0.55, 0.78])
 
 
+UPSAMPLE = 2          # fine samples per coarse grid step (geometry and texture live on the coarse grid)
+
+
 def _upsample(a, shape):
     """Bilinear resize of a (rows, cols[, c]) float32 grid to `shape` (rows, cols)."""
     return cv2.resize(np.ascontiguousarray(a, np.float32), (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
@@ -102,7 +105,7 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     upsampled bilinearly (the surface is smooth there); only the sharp things (the lip slit, the
     eye apertures, back faces) are decided at the fine resolution."""
     half_range = np.radians(112)
-    coarse = 2.0 * spacing
+    coarse = UPSAMPLE * spacing
     alpha, girth = _alpha_by_arc_length(head, coarse)
     n_alpha = len(alpha)
     n_theta = int(np.ceil(2 * half_range * girth * 1.05 / coarse))
@@ -156,7 +159,7 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     n_alpha, n_theta = r1 - r0, c1 - c0
     # Facing cells, grown by one so that the silhouette is not cut.
     facing = cv2.dilate(facing.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    out = [_fine_samples(head, e, p, x, wj, y_rows, girth, facing, maps, 2)]
+    out = [_fine_samples(head, e, p, x, wj, y_rows, girth, facing, maps, UPSAMPLE)]
     out.append(_stretch_patch(head, e, p, x, wj, y_rows, facing, maps, spacing))
     return [o for o in out if o is not None]
 
@@ -215,12 +218,12 @@ def _stretch_patch(head, e, p, x, wj, y_rows, facing, maps, spacing):
     step[1:] = np.maximum(step[1:], dr)
     step[:, :-1] = np.maximum(step[:, :-1], dc)
     step[:, 1:] = np.maximum(step[:, 1:], dc)
-    need = (step > 2.2 * spacing) & facing
+    need = (step > 1.1 * UPSAMPLE * spacing) & facing
     if not need.any():
         return None
     rows, cols = np.flatnonzero(need.any(axis=1)), np.flatnonzero(need.any(axis=0))
     blk = np.s_[rows[0]:rows[-1] + 1, cols[0]:cols[-1] + 1]
-    factor = int(np.clip(np.ceil(step[need].max() / spacing), 3, 5))
+    factor = int(np.clip(np.ceil(step[need].max() / spacing), UPSAMPLE + 1, 2 * UPSAMPLE + 1))
     s = _fine_samples(head, e, p[blk], x[blk], wj[blk], y_rows[rows[0]:rows[-1] + 1], None, need[blk], maps, factor)
     if s is not None:
         s.coords += np.array([cols[0], rows[0]], np.float32)
@@ -451,10 +454,12 @@ def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
 
 
 def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray,
-                 turn: np.ndarray | None = None, pivot: np.ndarray | None = None) -> list[Samples]:
+                 turn: np.ndarray | None = None, pivot: np.ndarray | None = None,
+                 project=None, size: tuple[int, int] | None = None) -> list[Samples]:
     """Neck (an elliptic cylinder from inside the head down) and a chest with sloping shoulders,
     front halves only, down to y_max. `turn` rotates the body about `pivot` within head
-    coordinates, so that the body follows only part of the head's rotation."""
+    coordinates, so that the body follows only part of the head's rotation. With `project`
+    (head coords -> pixels) and the image `size`, only the part inside the image is sampled."""
     out = []
     y0, y1 = 0.85, min(y_max, 5.0)
     if y1 <= y0:
@@ -462,33 +467,58 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
     nw = look.neck_width
     skin = np.asarray(look.skin, np.float32) * 0.95
     shirt = np.asarray(look.shirt_color, np.float32)
+    arc = np.radians(110)
 
-    def grid(hw, hd, cz, top, bottom, y_of):
-        n_phi = max(12, int(np.ceil(np.radians(220) * max(hw, hd) / spacing)))
-        n_v = max(3, int(np.ceil((bottom - top) / spacing)))
-        phi = np.linspace(-np.radians(110), np.radians(110), n_phi)[None, :]
-        v = np.linspace(top, bottom, n_v)[:, None]
+    def place(p, bend):
+        if turn is None:
+            return p
+        w = 1.0 if not bend else smoothstep(1.0, 2.0, p[..., 1])[..., None]   # the neck bends
+        return p + w * ((p - pivot) @ turn.T + pivot - p)
+
+    def grid(hw, hd, cz, top, bottom, y_of, bend):
+        """Front half of an elliptic cylinder, first coarsely to find the window the image shows."""
+        lo_p, hi_p, lo_v, hi_v = -arc, arc, top, bottom
+        if project is not None:
+            ph = np.linspace(-arc, arc, 24)[None, :]
+            vv = np.linspace(top, bottom, 24)[:, None]
+            pc = place(np.stack(np.broadcast_arrays(hw * np.sin(ph), y_of(vv, ph), cz - hd * np.cos(ph)), -1), bend)
+            uv = project(pc.reshape(-1, 3)).reshape(24, 24, 2)
+            m = 4
+            inside = (uv[..., 0] > -m) & (uv[..., 0] < size[0] + m) & (uv[..., 1] > -m) & (uv[..., 1] < size[1] + m)
+            if not inside.any():
+                return None
+            r, c = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
+            lo_v, hi_v = vv[max(r[0] - 1, 0), 0], vv[min(r[-1] + 1, 23), 0]
+            lo_p, hi_p = ph[0, max(c[0] - 1, 0)], ph[0, min(c[-1] + 1, 23)]
+        n_phi = max(4, int(np.ceil((hi_p - lo_p) * max(hw, hd) / spacing)))
+        n_v = max(3, int(np.ceil((hi_v - lo_v) / spacing)))
+        phi = np.linspace(lo_p, hi_p, n_phi)[None, :]
+        v = np.linspace(lo_v, hi_v, n_v)[:, None]
         p = np.stack(np.broadcast_arrays(hw * np.sin(phi), y_of(v, phi), cz - hd * np.cos(phi)), -1)
-        return p, v
+        return p, v, phi
 
-    neck_bottom = min(y1, 2.2)
-    p, v = grid(0.5 * nw, 0.47, 0.33, y0, neck_bottom, lambda v, phi: v + 0 * phi)
-    collar = smoothstep(1.55, 1.6, v + 0.2 * np.cos(np.linspace(-1.9, 1.9, p.shape[1]))[None, :] ** 2)
-    col = skin * (1 - collar[..., None]) + shirt * collar[..., None]
-    col = col * (0.72 + 0.28 * smoothstep(0.9, 1.4, v))[..., None]          # under-jaw shadow
-    parts = [(p, np.broadcast_to(col, p.shape))]
+    parts = []
+    g = grid(0.5 * nw, 0.47, 0.33, y0, min(y1, 2.2), lambda v, phi: v + 0 * phi, True)
+    if g is not None:
+        p, v, phi = g
+        collar = smoothstep(1.55, 1.6, v + 0.2 * np.cos(phi * 1.9 / arc) ** 2)
+        col = skin * (1 - collar[..., None]) + shirt * collar[..., None]
+        col = col * (0.72 + 0.28 * smoothstep(0.9, 1.4, v))[..., None]          # under-jaw shadow
+        parts.append((p, np.broadcast_to(col, p.shape), True))
     if y1 > 1.8:
         # Chest: shoulders slope down from the collar, then a wide cylinder.
-        p, v = grid(1.7, 0.6, 0.45, 0.0, y1 - 1.8, lambda v, phi: 1.8 + 0.45 * np.sin(phi) ** 2 + v)
-        col = shirt * (0.85 + 0.15 * np.cos(np.linspace(-1.9, 1.9, p.shape[1])))[None, :, None]
-        parts.append((p, np.broadcast_to(col, p.shape)))
-    for i, (p, col) in enumerate(parts):
-        n = _grid_normals(p).reshape(-1, 3)
-        p, col = p.reshape(-1, 3), col.reshape(-1, 3)
+        g = grid(1.7, 0.6, 0.45, 0.0, y1 - 1.8, lambda v, phi: 1.8 + 0.45 * np.sin(phi) ** 2 + v, False)
+        if g is not None:
+            p, v, phi = g
+            col = shirt * (0.85 + 0.15 * np.cos(phi * 1.9 / arc))[..., None]
+            parts.append((p, np.broadcast_to(col, p.shape), False))
+    for p, col, bend in parts:
+        n = _grid_normals(p)
         if turn is not None:
-            w = 1.0 if i else smoothstep(1.0, 2.0, p[:, 1])[:, None]      # the neck bends
-            p = p + w * ((p - pivot) @ turn.T + pivot - p)
+            w = 1.0 if not bend else smoothstep(1.0, 2.0, p[..., 1])[..., None]
             n = n + w * (n @ turn.T - n)
+            p = place(p, bend)
+        p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
         keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
         out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32), np.ascontiguousarray(col[keep], np.float32),
                            np.full(int(keep.sum()), 0.2, np.float32)))

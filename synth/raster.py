@@ -124,7 +124,7 @@ def zbuffer(uv: np.ndarray, depth: np.ndarray, width: int, height: int) -> np.nd
 
 
 def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: np.ndarray,
-                  res: float) -> np.ndarray:
+                  res: float, max_side: int = 320) -> np.ndarray:
     """1 where an owner point sees the light, 0 where another sample is in front of it toward the
     light (an orthographic shadow map built from all samples, resolution `res` camera units)."""
     l = light_dir / np.linalg.norm(light_dir)
@@ -134,10 +134,13 @@ def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: n
     basis = np.stack([a, b, -l])             # depth grows away from the light
     q = points_cam @ basis.T
     qo = owner_points @ basis.T
-    lo = q[:, :2].min(axis=0)
-    size = np.ceil((q[:, :2].max(axis=0) - lo) / res).astype(int) + 2
-    if size.prod() > 4_000_000:
-        return np.ones(len(owner_points), np.float32)
+    # The map covers what the camera sees (the owners), not every sample (the body goes far down).
+    lo = qo[:, :2].min(axis=0) - 0.3
+    hi = qo[:, :2].max(axis=0) + 0.3
+    res = max(res, float((hi - lo).max()) / max_side)
+    size = np.ceil((hi - lo) / res).astype(int) + 2
+    inside = np.all((q[:, :2] >= lo) & (q[:, :2] <= hi), axis=1)
+    q = q[inside]
     ij = np.rint((q[:, :2] - lo) / res).astype(np.int32)
     pix = ij[:, 1] * size[0] + ij[:, 0]
     buf = np.full(size.prod(), np.inf, np.float32)
@@ -197,7 +200,7 @@ def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height
     ndl = n @ l
     diffuse = np.clip((ndl + 0.15) / 1.15, 0.0, None)              # slight wrap: skin scatters light
     if light.shadow > 0:
-        lit = shadow_factor(pc, l, p, res=0.012)
+        lit = shadow_factor(pc, l, p, res=1.5 / camera.scale * float(np.median(p[:, 2])))   # ~1.5 px
         diffuse *= 1.0 - light.shadow * (1.0 - lit)
     sky = 0.75 - 0.25 * n[:, 1]
     h = l + view

@@ -179,7 +179,8 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     y_bottom_img = _lowest_visible_y(cam, height)
     # The body turns less than the head: in head coordinates it undoes most of the head's rotation.
     body_rot = rotation_matrix(0.3 * params.yaw, 0.2 * params.pitch, 0.3 * params.roll)
-    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT)
+    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
+                          cam.project, (width, height))
     light = _light(params.lighting)
     fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
@@ -313,7 +314,7 @@ def sample_look(rng: np.random.Generator) -> Look:
         brow_color=tuple(np.clip(hair * rng.uniform(0.5, 1.0), 0, 1)), brow_density=float(rng.uniform(0.45, 1.0)),
         lashes=float(rng.uniform(0.2, 1.0)), hair_color=tuple(np.clip(hair, 0, 1)), hair_style=style,
         hair_volume=float(rng.uniform(0.0, 0.16)), hairline=float(rng.uniform(-0.95, -0.62)),
-        hair_recess=float(rng.uniform(0.0, 0.3)), hair_length=float(rng.uniform(0.6, 3.0)), hair_open=float(rng.uniform(55, 95)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
+        hair_recess=float(rng.uniform(0.0, 0.3)), hair_length=float(rng.uniform(0.6, 3.0)), hair_open=float(rng.uniform(68, 100)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
         iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
         iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
         teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
@@ -329,9 +330,9 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     pitch = float(rng.uniform(-40, 40)) if rng.random() < 0.25 else _n(rng, 12, -3, 3)
     roll = float(rng.uniform(-30, 30)) if rng.random() < 0.2 else _n(rng, 8, -3, 3)
     lighting = Lighting(
-        azimuth=float(rng.uniform(-90, 90)), elevation=float(rng.uniform(-25, 70)), key=float(rng.uniform(0.4, 1.1)),
-        ambient=float(rng.uniform(0.15, 0.65)), warmth=float(rng.uniform(-1, 1)),
-        ambient_tint=tuple(rng.uniform(0.85, 1.15, 3)), specular=float(rng.uniform(0.02, 0.4)),
+        azimuth=float(rng.uniform(-90, 90)), elevation=float(rng.uniform(-25, 70)), key=float(rng.uniform(0.5, 1.2)),
+        ambient=float(rng.uniform(0.25, 0.7)), warmth=float(rng.uniform(-1, 1)),
+        ambient_tint=tuple(rng.uniform(0.9, 1.1, 3)), specular=float(rng.uniform(0.02, 0.4)),
         shininess=float(rng.uniform(8, 40)), shadow=float(rng.uniform(0.4, 1.0)) if rng.random() < 0.4 else 0.0)
     scene = Scene(
         background=str(rng.choice(["plain", "gradient", "clutter", "noise", "stripes", "mixed"], p=[0.08, 0.15, 0.3, 0.2, 0.07, 0.2])),

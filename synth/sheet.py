@@ -1,6 +1,6 @@
 """Contact sheet of random renders with their 68 labels drawn (docs/renders.png).
 
-    python -m facemocap.synth.sheet docs/renders.png [--rows 6 --cols 8 --seed 0]
+    python -m facemocap.synth.sheet docs/renders.png [--rows 5 --cols 8 --seed 0]
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def draw_labels(img: np.ndarray, pts: np.ndarray, radius: int = 1) -> np.ndarray
     return out
 
 
-def contact_sheet(rows: int = 6, cols: int = 8, seed: int = 0, size: int = 160, face_px: float = 80) -> np.ndarray:
+def contact_sheet(rows: int = 5, cols: int = 8, seed: int = 0, size: int = 128, face_px: float = 64) -> np.ndarray:
     rng = np.random.default_rng(seed)
     tiles = []
     for _ in range(rows * cols):
@@ -43,7 +43,7 @@ def contact_sheet(rows: int = 6, cols: int = 8, seed: int = 0, size: int = 160, 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out")
-    ap.add_argument("--rows", type=int, default=6)
+    ap.add_argument("--rows", type=int, default=5)
     ap.add_argument("--cols", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
