@@ -64,3 +64,20 @@ def test_unreachable_daemon_is_an_error_not_a_hang(tmp_path):
     with pytest.raises(RuntimeError, match="could not connect|no frame"):
         bench.run_bench(bench.BenchOptions(connect=("127.0.0.1", port), subscribers=[1],
                                            scenarios=["steady"], duration_s=0.2, warmup_s=0.0))
+
+
+@pytest.mark.slow
+def test_cli_starts_the_daemon_and_writes_json(tmp_path, capsys):
+    """``facemocap bench`` as a user runs it: it starts ``facemocap serve`` itself and stops it."""
+    from facemocap.cli import main
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--subscribers", "1", "--scenarios", "steady", "--duration", "2",
+                 "--warmup", "0.2", "--settle", "0", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    (config,) = report["configurations"]
+    assert config["subscribers"] == 1 and config["received"] > 0 and not config["errors"]
+    assert config["source_fps"] == 60.0
+    assert config["fps"] > 0 if config["received"] >= 2 else config["fps"] is None   # a rate needs 2 frames
+    assert config["daemon"]["rss_mb"] > 0
+    assert report["daemon_info"]["source"]["kind"] == "synthetic"
+    assert "steady" in capsys.readouterr().out
