@@ -320,9 +320,10 @@ class SyntheticSource(Source):
 
     kind = "synthetic"
 
-    def __init__(self, options: SourceOptions, width: int = 640, height: int = 480):
+    def __init__(self, options: SourceOptions, width: int = 640, height: int = 480, **face_options: Any):
         self.options = options
         self.width, self.height = width, height
+        self.face_options = face_options     # passed on to SyntheticFace (e.g. loop_seconds)
         self.fps = options.fps or 30.0
         self._face = None
         self._index = 0
@@ -333,7 +334,12 @@ class SyntheticSource(Source):
             from facemocap.synth import SyntheticFace
         except ImportError as e:
             raise SourceError(f"the synthetic face is not available: {e}") from None
-        self._face = SyntheticFace(width=self.width, height=self.height, fps=self.fps, seed=self.options.seed)
+        self._face = SyntheticFace(width=self.width, height=self.height, fps=self.fps, seed=self.options.seed,
+                                   **self.face_options)
+        # Render the loop once up front so playback sustains the frame rate (a few seconds of CPU).
+        started = time.monotonic()
+        self._face.prerender()
+        log.info("synthetic face: %d-frame loop rendered in %.1f s", self._face.frames, time.monotonic() - started)
 
     def read(self) -> Captured | None:
         if self._face is None:

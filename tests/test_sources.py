@@ -127,3 +127,15 @@ def test_not_a_recording_is_a_source_error(tmp_path):
     bad.write_bytes(b"hello")
     with pytest.raises(SourceError, match="recording"):
         RecordingSource(str(bad), SourceOptions()).open()
+
+
+def test_synthetic_source_loops_with_ground_truth():
+    src = SyntheticSource(SourceOptions(fps=10, pace=False), width=128, height=96, loop_seconds=0.5)
+    with src:
+        frames = [src.read() for _ in range(7)]
+    assert frames[0].image.shape == (96, 128, 3)
+    gt = frames[0].ground_truth
+    assert len(gt["landmarks"]) == 68 and isinstance(gt["landmarks"][0][0], float)   # plain, msgpack-able
+    assert {"yaw", "pitch", "roll", "eye_open_left", "blink"} <= set(gt)
+    np.testing.assert_array_equal(frames[5].image, frames[0].image)                # a 5-frame loop
+    assert [f.index for f in frames] == list(range(7))
