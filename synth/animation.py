@@ -9,7 +9,11 @@ front). Frame i and frame i + loop length are identical.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
 from dataclasses import replace
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -34,8 +38,13 @@ class SyntheticFace:
     BLINKS = (0.9, 3.3, 5.4)          # both eyes, seconds into the loop
     WINKS = ((2.1, "left"), (4.5, "right"))
 
+    VERSION = 1                       # bump when the renderer's output changes (invalidates disk caches)
+
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
-                 loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float = 0.5):
+                 loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float = 0.5,
+                 cache_dir: str | os.PathLike | None = None):
+        """cache_dir (default: $FACEMOCAP_SYNTH_CACHE if set, else none) keeps the rendered loop on
+        disk, so that a second SyntheticFace with the same settings starts at full speed."""
         if width < 64 or height < 64:
             raise ValueError(f"SyntheticFace needs at least 64x64 pixels, got {width}x{height}")
         if not fps > 0 or not loop_seconds > 0:
@@ -59,7 +68,14 @@ class SyntheticFace:
         bg_rng = np.random.default_rng([self.seed, 11])
         kind = str(bg_rng.choice(["gradient", "clutter", "noise"]))
         self.background = np.clip(backgrounds.make(kind, self.width, self.height, bg_rng) * 255 + 0.5, 0, 255).astype(np.uint8)
-        self._cache: dict[int, tuple[np.ndarray, tuple[int, int], dict]] = {}
+        self._cache: dict[int, tuple[np.ndarray, tuple[int, int, int], dict]] = {}
+        cache_dir = cache_dir if cache_dir is not None else os.environ.get("FACEMOCAP_SYNTH_CACHE")
+        self._cache_file = None
+        if cache_dir:
+            key = json.dumps([self.VERSION, self.width, self.height, self.fps, self.seed, self.frames,
+                              self.face_px, self.render_scale])
+            self._cache_file = Path(cache_dir) / f"synthface-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+            self._load()
 
     # -- the animation --------------------------------------------------------------------------
     def state(self, i: int) -> dict:
@@ -135,10 +151,39 @@ class SyntheticFace:
             if progress is not None:
                 progress(k + 1, self.frames)
 
+    def _load(self) -> None:
+        try:
+            with np.load(self._cache_file) as z:
+                meta = json.loads(str(z["meta"]))
+                for k, (box, truth) in enumerate(meta):
+                    truth["landmarks"] = z[f"lm{k}"]
+                    self._cache[k] = (z[f"img{k}"], tuple(box), truth)
+        except (OSError, KeyError, ValueError):
+            self._cache.clear()            # missing or unreadable: render again
+
+    def save(self) -> Path | None:
+        """Write the whole loop to the cache file (rendering what is missing); returns its path."""
+        if self._cache_file is None:
+            return None
+        self.prerender()
+        arrays, meta = {}, []
+        for k in range(self.frames):
+            img, box, truth = self._cache[k]
+            arrays[f"img{k}"] = img
+            arrays[f"lm{k}"] = truth["landmarks"]
+            meta.append([list(box), {key: v for key, v in truth.items() if key != "landmarks"}])
+        self._cache_file.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self._cache_file.with_name(self._cache_file.name + ".tmp.npz")
+        np.savez(tmp, meta=json.dumps(meta), **arrays)
+        os.replace(tmp, self._cache_file)
+        return self._cache_file
+
     def frame(self, i: int) -> tuple[np.ndarray, dict]:
         k = int(i) % self.frames
         if k not in self._cache:
             self._cache[k] = self._render(k)
+            if self._cache_file is not None and len(self._cache) == self.frames:
+                self.save()                # the first full pass is kept for next time
         small, (x0, y0, side), truth = self._cache[k]
         image = self.background.copy()
         face = cv2.resize(small, (side, side), interpolation=cv2.INTER_LINEAR)

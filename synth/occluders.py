@@ -67,18 +67,27 @@ def draw_hand(img, pts, skin, rng, light):
     pr = size * rng.uniform(0.22, 0.32)
     cv2.ellipse(mask, _pt(palm_c), (int(pr * 4), int(pr * 1.15 * 4)), float(np.degrees(ang)), 0, 360, 1.0, -1, cv2.LINE_AA, shift=2)
     perp = np.array([-direction[1], direction[0]])
-    n_f = int(rng.integers(2, 5))
+    n_f = int(rng.integers(2, 6))
     for i in range(n_f):
         off = (i - (n_f - 1) / 2) * pr * 0.5
         base = palm_c + perp * off - direction * pr * 0.6
         tip = base - direction * size * rng.uniform(0.3, 0.55) + perp * rng.normal(0, 0.05) * size
-        cv2.line(mask, _pt(base), _pt(tip), 1.0, max(2, int(pr * 0.42)), cv2.LINE_AA, shift=2)
-    grad = np.linspace(0.75, 1.1, w, dtype=np.float32)[None, :]
-    if rng.random() < 0.5:
-        grad = grad[:, ::-1]
-    col = np.asarray(skin, np.float32) * rng.uniform(0.85, 1.1) * (0.5 + 0.6 * grad[..., None])
-    shadow = cv2.GaussianBlur(mask, (0, 0), max(1.0, size * 0.04))
-    out *= (1 - 0.35 * np.roll(shadow, (int(size * 0.04), int(size * 0.04)), axis=(0, 1)))[..., None]
+        cv2.line(mask, _pt(base), _pt(tip), 1.0, max(2, int(pr * 0.55)), cv2.LINE_AA, shift=2)
+    # Rounded shading: brighter along each finger's and the palm's middle (distance to the edge),
+    # lit from the scene's light side, with a little skin texture.
+    inside = (mask > 0.5).astype(np.uint8)
+    dist = cv2.distanceTransform(inside, cv2.DIST_L2, 3)
+    depth = np.clip(dist / max(1.0, pr * 0.35), 0, 1)
+    round_ = np.sqrt(1 - (1 - depth) ** 2)
+    lx, ly = float(light.direction[0]), float(light.direction[1])
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    side = ((xx - palm_c[0]) * lx + (yy - palm_c[1]) * ly) / max(size, 1.0)
+    tone = (0.7 + 0.5 * round_ + 0.25 * np.clip(side, -1, 1)) * rng.uniform(0.85, 1.15)
+    grain = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 0.8) * 0.04
+    col = np.asarray(skin, np.float32) * rng.uniform(0.9, 1.08, 3).astype(np.float32) * (tone + grain)[..., None]
+    shadow = cv2.GaussianBlur(mask, (0, 0), max(1.0, size * 0.05))
+    off = int(size * 0.05)
+    out *= (1 - 0.4 * np.roll(shadow, (off, off), axis=(0, 1)))[..., None]
     return out * (1 - mask[..., None]) + col * mask[..., None]
 
 

@@ -132,3 +132,17 @@ def test_synthetic_face_loops_and_tells_the_truth():
     assert blink["blink"] and blink["eye_open_left"] < 0.2
     lm = blink["landmarks"]
     assert np.linalg.norm(lm[37] - lm[41]) < 0.5 and np.linalg.norm(lm[44] - lm[46]) < 0.5
+
+
+def test_synthetic_face_disk_cache_round_trip(tmp_path):
+    from facemocap.synth import SyntheticFace
+
+    a = SyntheticFace(width=160, height=120, fps=10, seed=2, loop_seconds=0.3, cache_dir=tmp_path)
+    frames = [a.frame(i) for i in range(a.frames)]           # the full pass writes the cache
+    assert list(tmp_path.glob("synthface-*.npz"))
+    b = SyntheticFace(width=160, height=120, fps=10, seed=2, loop_seconds=0.3, cache_dir=tmp_path)
+    assert len(b._cache) == b.frames                          # loaded, nothing to render
+    for i, (img, truth) in enumerate(frames):
+        img2, truth2 = b.frame(i)
+        assert np.array_equal(img, img2)
+        assert np.array_equal(truth["landmarks"], truth2["landmarks"]) and truth["blink"] == truth2["blink"]
