@@ -132,6 +132,11 @@ def read_set(set_dir: Path) -> list[dict]:
     return rows
 
 
+def _points(result) -> np.ndarray | None:
+    """(68, 2) points of a pipeline StillResult, None when no face was found."""
+    return None if result.points is None else np.asarray(result.points, np.float64).reshape(68, 2)
+
+
 def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None) -> tuple[Score, list[dict]]:
     """Run the product's image -> landmarks path over a labelled set and score it.
 
@@ -151,8 +156,7 @@ def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | Non
         if image is None:
             raise FileNotFoundError(f"cannot read image {set_dir / row['image']}")
         box = tuple(row["box"]) if box_mode == "gt" else None
-        result = landmarks_for_image(image, box=box, model=model)
-        pts = None if result is None else np.asarray(getattr(result, "points", result), np.float64).reshape(68, 2)
+        pts = _points(landmarks_for_image(image, box=box, model=model))
         preds.append(pts)
         details.append({"id": row.get("id"), "found": pts is not None})
     s = score(preds, [r["points"] for r in rows])
@@ -207,8 +211,7 @@ def compare_video(video: Path, reference: Path, model_path: Path | None = None, 
         ok, frame = cap.read()
         if not ok:
             break
-        r = landmarks_for_image(frame, model=model)
-        ours.append(None if r is None else np.asarray(getattr(r, "points", r), np.float64).reshape(68, 2))
+        ours.append(_points(landmarks_for_image(frame, model=model)))
     cap.release()
     theirs = [ref.get(i) for i in range(len(ours))]
     a, b = video_measures(ours), video_measures(theirs)
