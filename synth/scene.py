@@ -151,6 +151,13 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     (default: seeded from params.seed, so a FaceParams alone renders the same image every time).
     `background`, if given, is a BGR uint8 image of the output size used instead of a generated one.
     """
+    if not (8 <= int(width) <= 8192 and 8 <= int(height) <= 8192):
+        raise ValueError(f"render size must be 8..8192 pixels a side, got {width}x{height}")
+    if not (np.isfinite(face_px) and 2 <= face_px <= 4 * max(width, height)):
+        raise ValueError(f"face_px must be between 2 and 4x the image size, got {face_px}")
+    if not np.isfinite(params.camera_distance) or params.camera_distance < 2.0:
+        raise ValueError(f"camera_distance must be at least 2 U (the camera would be inside the head), got {params.camera_distance}")
+    width, height = int(width), int(height)
     rng = np.random.default_rng(params.seed) if rng is None else rng
     head = HeadShape(params.identity)
     e = params.expression

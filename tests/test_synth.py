@@ -146,3 +146,33 @@ def test_synthetic_face_disk_cache_round_trip(tmp_path):
         img2, truth2 = b.frame(i)
         assert np.array_equal(img, img2)
         assert np.array_equal(truth["landmarks"], truth2["landmarks"]) and truth["blink"] == truth2["blink"]
+
+
+def test_labels_sit_on_what_they_name_in_the_image():
+    """Open mouth: between the inner lips is the dark cavity. Open eyes: between the lids is the eye
+    (darker than the cheek below it, the iris faces the camera)."""
+    p = FaceParams(expression=Expression(jaw_open=0.8))
+    img, pts, _ = render(p, 240, 240, face_px=140)
+    gray = img.astype(float).mean(axis=2)
+    at = lambda xy: gray[int(round(xy[1])), int(round(xy[0]))]  # noqa: E731
+    cheek = at((pts[2] + pts[31]) / 2)
+    cavity = at((pts[62] + pts[66]) / 2)
+    assert cavity < 0.5 * cheek
+    for up, low in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        assert at((pts[up] + pts[low]) / 2) < cheek
+
+
+def test_roll_turns_the_eye_line():
+    for roll in (-25.0, 20.0):
+        _, pts, _ = render(FaceParams(roll=roll))
+        d = pts[45] - pts[36]
+        assert np.degrees(np.arctan2(d[1], d[0])) == pytest.approx(roll, abs=2.0)
+
+
+def test_bad_sizes_are_refused():
+    from facemocap.synth import SyntheticFace
+
+    with pytest.raises(ValueError):
+        SyntheticFace(width=10, height=10)
+    with pytest.raises(ValueError):
+        render(FaceParams(), width=0, height=160)
