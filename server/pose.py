@@ -8,7 +8,7 @@ Two solvers live here:
   removed the constant), so EPnP is what it really ran and what runs here. Its translation is in the
   seed model's units (eye corners 450 apart, about 4.5 units per mm); the Unity bridge needs exactly that.
 * ``PoseEstimator`` is the product's default: more points (the rigid ones: nose ridge and base, eye
-  corners, upper jaw), a 3D model in millimetres, SQPnP (global, no initial guess) on the first frame
+  corners), a 3D model in millimetres, SQPnP (global, no initial guess) on the first frame
   or when tracking is reset, then Levenberg-Marquardt refinement from the previous pose; the quaternion
   is kept in one hemisphere from frame to frame so a consumer never sees q flip to -q.
 
@@ -82,20 +82,23 @@ def continuous_quaternion(q: tuple[float, float, float, float],
 
 # --- the product's pose ----------------------------------------------------------------------------
 
-# A mean adult face in millimetres, same axes as the seed model (x image-right, y up, z towards the
-# camera, nose tip at the origin). Built from anthropometric averages (outer eye corners ~100 mm apart,
-# inner ~32 mm, face ~150 mm wide at the ears, nasion ~40 mm above the nose tip) and consistent with the
-# seed's model scaled by 1/4.5 where they share points. Only points that do not move with expression
-# are given; eyelids, brows, lips and the lower jaw are deliberately absent.
+# The mean head of our synthetic renderer (``facemocap.synth``, its neutral identity, outer eye corners
+# 90 mm apart) in millimetres, same axes as the seed model (x image-right, y up, z towards the camera,
+# nose tip at the origin). Only points that do not move with expression are listed; eyelids, brows,
+# lips and the chin are absent. The jaw points (0-2, 14-16) are available but not used by default:
+# they follow the visible silhouette, so no fixed 3D point matches them once the head turns.
+# Chosen by measurement (docs/capture.md): on 80-120 random synthetic identities with exact labels
+# (1.5 px noise) the median rotation error was 5.3 deg with these 13 points, 6.0 with a hand-built
+# anthropometric model plus jaw points, 5.9 with this model plus jaw points, 12 for the seed's six.
 FACE_MODEL_MM: dict[int, tuple[float, float, float]] = {
-    0: (-74.0, 36.0, -92.0), 1: (-72.0, 19.0, -80.0), 2: (-68.0, 2.0, -76.0),
-    14: (68.0, 2.0, -76.0), 15: (72.0, 19.0, -80.0), 16: (74.0, 36.0, -92.0),
-    27: (0.0, 40.0, -24.0), 28: (0.0, 27.0, -16.0), 29: (0.0, 13.0, -8.0), 30: (0.0, 0.0, 0.0),
-    31: (-14.0, -6.0, -18.0), 32: (-7.5, -8.0, -13.0), 33: (0.0, -9.0, -11.0),
-    34: (7.5, -8.0, -13.0), 35: (14.0, -6.0, -18.0),
-    36: (-50.0, 37.8, -30.0), 39: (-16.0, 37.0, -22.0), 42: (16.0, 37.0, -22.0), 45: (50.0, 37.8, -30.0),
+    0: (-74.0, 36.5, -104.7), 1: (-73.0, 16.6, -101.2), 2: (-70.6, -3.6, -98.0),
+    14: (70.6, -3.6, -97.9), 15: (73.0, 16.6, -101.1), 16: (74.0, 36.5, -104.6),
+    27: (0.0, 39.6, -15.2), 28: (0.0, 26.4, -12.1), 29: (0.0, 13.2, -6.9), 30: (0.0, 0.0, 0.0),
+    31: (-14.4, -8.5, -20.8), 32: (-7.2, -11.2, -18.5), 33: (0.0, -13.5, -18.5),
+    34: (7.2, -11.2, -18.5), 35: (14.4, -8.5, -20.8),
+    36: (-45.0, 37.9, -42.3), 39: (-19.4, 36.5, -30.4), 42: (19.4, 36.5, -30.4), 45: (45.0, 37.9, -42.3),
 }
-DEFAULT_POSE_POINTS = (0, 1, 2, 14, 15, 16, 27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 39, 42, 45)
+DEFAULT_POSE_POINTS = (27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 39, 42, 45)
 
 FRONTAL = np.diag([1.0, -1.0, -1.0])  # camera-from-model rotation of a face looking into the camera
 
