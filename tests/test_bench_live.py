@@ -68,16 +68,26 @@ def test_unreachable_daemon_is_an_error_not_a_hang(tmp_path):
 
 @pytest.mark.slow
 def test_cli_starts_the_daemon_and_writes_json(tmp_path, capsys):
-    """``facemocap bench`` as a user runs it: it starts ``facemocap serve`` itself and stops it."""
+    """``facemocap bench`` as a user runs it: it starts ``facemocap serve`` itself and stops it.
+    On a small looping clip, which the daemon opens at once (the synthetic face pre-renders its loop)."""
+    import cv2
+    import numpy as np
+
     from facemocap.cli import main
+    clip = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 30, (160, 120))
+    for i in range(10):
+        writer.write(np.full((120, 160, 3), 20 * i, np.uint8))
+    writer.release()
     out = tmp_path / "bench.json"
-    assert main(["bench", "--subscribers", "1", "--scenarios", "steady", "--duration", "2",
-                 "--warmup", "0.2", "--settle", "0", "--json", str(out)]) == 0
+    assert main(["bench", "--source", f"video:{clip}", "--serve-arg=--loop", "--subscribers", "1",
+                 "--scenarios", "steady", "--duration", "1", "--warmup", "0.2", "--settle", "0",
+                 "--json", str(out)]) == 0
     report = json.loads(out.read_text())
     (config,) = report["configurations"]
     assert config["subscribers"] == 1 and config["received"] > 0 and not config["errors"]
-    assert config["source_fps"] == 60.0
+    assert config["source_fps"] == 30.0
     assert config["fps"] > 0 if config["received"] >= 2 else config["fps"] is None   # a rate needs 2 frames
     assert config["daemon"]["rss_mb"] > 0
-    assert report["daemon_info"]["source"]["kind"] == "synthetic"
+    assert report["daemon_info"]["source"]["kind"] == "video"
     assert "steady" in capsys.readouterr().out
