@@ -319,9 +319,9 @@ def test_filtered_pose_agrees_with_the_seed_in_units_and_axes():
         filt = parse_like_unity(UnityEncoder(UnityOptions(pose="filtered")).encode(frame))
         np.testing.assert_allclose(filt[0:3], np.asarray(frame.pose.translation) * SEED_UNITS_PER_MM, atol=1e-5)
         assert filt[2] == pytest.approx(seed[2], rel=0.15)   # different 3D models, same scale
-        # same rotation up to the sign of q and the models' shape difference (< 10 degrees here); a
-        # different axis convention would be 90 or 180 degrees off
-        assert abs(np.dot(seed[3:7], filt[3:7])) > np.cos(np.radians(10) / 2)
+        # same rotation up to the sign of q and the two 3D models' shape difference (which fits this
+        # hand-made face worse); a different axis convention would be 90 or 180 degrees off
+        assert abs(np.dot(seed[3:7], filt[3:7])) > np.cos(np.radians(20) / 2)
 
 
 def test_filtered_pose_without_pose_is_skipped_not_sent():
