@@ -195,14 +195,16 @@ class HeadShape:
         self.eye_hl = 0.036 * i.eye_size * i.eye_height
         self.eye_re = 0.16 * i.eye_size
         self.mouth_y = 0.80 * fl + i.mouth_y
-        self.mouth_xc = 0.327 * i.mouth_width      # outer lip corner
+        # Outer lip corner. Neutral mouth / eye-corner distance is 0.61, so that with the sampled
+        # smiles the population mean is 0.65 as on real faces (docs/renderer.md).
+        self.mouth_xc = 0.309 * i.mouth_width
         self.mouth_xs = 0.80 * self.mouth_xc        # end of the slit (inner corner)
         self.lip_u = 0.075 * i.upper_lip
         self.lip_l = 0.11 * i.lower_lip
         self.nose_len = 0.43 * fl * i.nose_length
         self.brow_outer = 0.667 * i.eye_spacing ** 0.5 * (0.6 + 0.4 * i.eye_size)
         self.brow_inner = 0.148 * i.eye_spacing
-        self.brow_y = -i.brow_height
+        self.brow_y = 0.012 - i.brow_height          # population mean brow peak 0.27 (raised brows are common)
         # Eyeball centres: just deep enough that the lids wrap them.
         self.eye_center = {}
         for s in (-1, 1):

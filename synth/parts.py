@@ -392,7 +392,7 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
     shade = 0.55 * (1 - 0.6 * smoothstep(my - 0.1, my + 0.4, wp[:, 1]))
     wc = np.asarray(look.mouth_color, np.float32)[None] * shade[:, None]
     out.append(Samples(wp, np.tile([0, 0, -1.0], (len(wp), 1)), wc, np.zeros(len(wp))))
-    mw = head.mouth_xc / 0.327
+    mw = head.mouth_xc / 0.309
     for upper in (True, False):
         r = (0.23 if upper else 0.21) * mw
         n_phi = max(8, int(np.ceil(np.radians(130) * r / spacing * 1.5)))

@@ -84,7 +84,7 @@ def test_brows_are_on_their_upper_edge_and_real_proportions():
     mouth = np.linalg.norm(pts[54] - pts[48])
     corners = pts[[36, 39, 42, 45], 1].mean()
     peak = corners - pts[[19, 24], 1].mean()
-    assert 0.60 < mouth / eye < 0.68
+    assert 0.57 < mouth / eye < 0.65
     assert 0.24 < peak / eye < 0.30
 
 
@@ -176,3 +176,28 @@ def test_bad_sizes_are_refused():
         SyntheticFace(width=10, height=10)
     with pytest.raises(ValueError):
         render(FaceParams(), width=0, height=160)
+
+
+def test_population_proportions_match_real_faces():
+    """The shape prior the model learns: over sampled near-frontal faces, mouth width / eye-corner
+    distance averages 0.65 and the brow peak 0.27 (real 300-W faces; a crude renderer had 0.555 and
+    0.232 and the trained model inherited the bias)."""
+    from facemocap.synth.head import HeadShape
+    from facemocap.synth.scene import _camera, landmarks_3d
+
+    rng = np.random.default_rng(1)
+    mouth, brow = [], []
+    while len(mouth) < 150:
+        p = sample_face(rng)
+        if abs(p.yaw) > 20 or abs(p.pitch) > 20:
+            continue
+        cam = _camera(p)
+        q = cam.project(landmarks_3d(HeadShape(p.identity), p.expression, cam.position))
+        d = q[45] - q[36]
+        a = -np.arctan2(d[1], d[0])
+        q = q @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T
+        eye = np.linalg.norm(q[45] - q[36])
+        mouth.append(np.linalg.norm(q[54] - q[48]) / eye)
+        brow.append((q[[36, 39, 42, 45], 1].mean() - q[[19, 24], 1].mean()) / eye)
+    assert np.mean(mouth) == pytest.approx(0.65, abs=0.025)
+    assert np.mean(brow) == pytest.approx(0.271, abs=0.02)
