@@ -149,7 +149,7 @@ class HeadShape:
             if y > 0.6:
                 t = min(1.0, (y - 0.6) / 0.6)
                 scale *= (1 - t) * i.jaw_width + t * i.chin_width * i.jaw_width
-            width.append((below(y), w * scale))
+            width.append((below(y), w * scale * (1.04 if y > -0.4 else 1.0)))   # perspective narrows the outline
         self.y_bottom = Y_BOTTOM * fl
         self.y_top = Y_TOP * i.forehead
         # Section envelope uses the identity's own extent.
@@ -194,7 +194,7 @@ class HeadShape:
         self.eye_hu = 0.068 * i.eye_size * i.eye_height
         self.eye_hl = 0.036 * i.eye_size * i.eye_height
         self.eye_re = 0.16 * i.eye_size
-        self.mouth_y = 0.80 * fl + i.mouth_y
+        self.mouth_y = 0.785 * fl + i.mouth_y
         # Outer lip corner. Neutral mouth / eye-corner distance is 0.61, so that with the sampled
         # smiles the population mean is 0.65 as on real faces (docs/renderer.md).
         self.mouth_xc = 0.309 * i.mouth_width

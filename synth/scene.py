@@ -285,7 +285,7 @@ def sample_expression(rng: np.random.Generator) -> Expression:
     r = rng.random()
     right = left + _n(rng, 0.08) if r < 0.7 else (eye() if r < 0.85 else float(rng.uniform(0, 0.08)) if left > 0.5 else float(rng.uniform(0.7, 1.1)))
     r = rng.random()
-    jaw = 0.0 if r < 0.38 else float(rng.uniform(0.0, 0.6)) if r < 0.75 else float(rng.uniform(0.6, 1.0))
+    jaw = 0.0 if r < 0.45 else float(rng.uniform(0.0, 0.45)) if r < 0.8 else float(rng.uniform(0.45, 1.0))
     r = rng.random()
     smile = float(rng.uniform(0.3, 1.0)) if r < 0.35 else float(rng.uniform(-0.6, -0.15)) if r < 0.45 else _n(rng, 0.1)
     brows = []
@@ -295,7 +295,7 @@ def sample_expression(rng: np.random.Generator) -> Expression:
         brows.append(float(np.clip(b + (_n(rng, 0.3) if rng.random() < 0.2 else _n(rng, 0.05)), -1, 1)))
     return Expression(
         eye_open_left=float(np.clip(left, 0, 1.4)), eye_open_right=float(np.clip(right, 0, 1.4)),
-        jaw_open=jaw, lip_part=float(rng.uniform(0, 1)) if rng.random() < 0.3 else 0.0,
+        jaw_open=jaw, lip_part=float(rng.uniform(0, 1)) if rng.random() < 0.2 else 0.0,
         smile=smile, smile_asym=_n(rng, 0.15, -2, 2), pucker=float(rng.uniform(0.3, 1)) if rng.random() < 0.12 else 0.0,
         brow_left=brows[0], brow_right=brows[1], brow_frown=float(rng.uniform(0.2, 1)) if rng.random() < 0.2 else 0.0,
         gaze_yaw=_n(rng, 12), gaze_pitch=_n(rng, 8))
@@ -347,7 +347,7 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
         glasses=bool(rng.random() < 0.18), glasses_color=tuple(rng.uniform(0, 0.6, 3)), glasses_shape=float(rng.random()),
         hand=bool(rng.random() < 0.1), bars=int(rng.integers(1, 3)) if rng.random() < 0.1 else 0)
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll,
-                      camera_distance=float(np.exp(rng.uniform(np.log(3.5), np.log(15.0)))),
+                      camera_distance=float(np.exp(rng.uniform(np.log(4.5), np.log(25.0)))),
                       seed=int(rng.integers(2**31)))
 
 

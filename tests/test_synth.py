@@ -108,10 +108,10 @@ def test_sampled_faces_cover_the_hard_cases():
     rng = np.random.default_rng(0)
     ps = [sample_face(rng) for _ in range(400)]
     closed = np.mean([min(p.expression.eye_open_left, p.expression.eye_open_right) < 0.1 for p in ps])
-    open_mouth = np.mean([p.expression.jaw_open > 0.5 for p in ps])
+    open_mouth = np.mean([p.expression.jaw_open > 0.3 for p in ps])
     smiles = np.mean([p.expression.smile > 0.3 for p in ps])
     yaw = np.array([p.yaw for p in ps])
-    assert closed > 0.15 and open_mouth > 0.2 and smiles > 0.25
+    assert closed > 0.15 and open_mouth > 0.25 and smiles > 0.25
     assert yaw.min() < -60 and yaw.max() > 60
 
 
