@@ -553,7 +553,7 @@ def long_hair_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray
         col = col * (0.75 + 0.25 * edge[..., None])
         p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
         # Ends are ragged.
-        ragged = ys[:, None] + 0 * t < y_end - 0.15 * np.abs(_bank("pores", shape, rng))
+        ragged = ys[:, None] + 0 * t < y_end - 0.12 * (1 + _noise(rng, shape, 14))   # uneven ends, no stray dots
         keep = ragged.ravel()            # both sides of the curtain can be seen
         out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32),
                            np.ascontiguousarray(col[keep], np.float32), np.full(int(keep.sum()), 0.9, np.float32)))
