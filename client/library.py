@@ -232,7 +232,11 @@ def _backoff(attempt: int) -> float:
 # ---- blocking client ------------------------------------------------------------------------------
 
 class Client:
-    """A blocking connection to a facemocap daemon. Not thread-safe: one thread per Client."""
+    """A blocking connection to a facemocap daemon. Not thread-safe: one thread per Client.
+
+    Connects in the constructor (``RpcError(UNAVAILABLE)`` if the daemon is not there). With
+    ``reconnect=True`` it instead retries with backoff until the daemon appears, and ``subscribe``
+    resubscribes after a lost connection."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None = None,
                  timeout: float = 5.0, reconnect: bool = False, name: str = f"facemocap-python/{__version__}"):
@@ -242,6 +246,7 @@ class Client:
         self._core: _Core | None = None
         self._codec: FrameCodec | None = None
         self._describe: dict | None = None
+        self._last_ping = time.monotonic()
         self._connect_with_retry()
 
     # -- connection --
@@ -355,7 +360,7 @@ class Client:
         if core is None or sock is None or core.failure is not None:
             return True
         now = time.monotonic()
-        if now - getattr(self, "_last_ping", now) > KEEPALIVE_S:
+        if now - self._last_ping > KEEPALIVE_S:
             self._last_ping = now
             self._send(core.ping())
             if core.ping_overdue(time.monotonic_ns()):

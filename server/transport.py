@@ -350,7 +350,7 @@ class FrameServer:
         self._pending_max = 120                   # 2 s at 60 fps: more means the loop is stalled
         self._lock = threading.Lock()
         self._wake_scheduled = False
-        self._published = self._overruns = self._encode_errors = 0
+        self._published = self._overruns = self._overruns_seen = self._encode_errors = 0
         self._protocol_errors = self._connections_total = 0
         self._preview_subs = 0
         # Recent per-frame timings (µs) for stats(): publish() → fan-out start, and the fan-out itself.
@@ -493,7 +493,7 @@ class FrameServer:
             self._pending.clear()
             self._wake_scheduled = False
             overruns = self._overruns
-        if overruns != getattr(self, "_overruns_seen", 0):
+        if overruns != self._overruns_seen:
             self._overruns_seen = overruns
             for sub in [s for s in self._subs if s.policy == "queue"]:
                 sub.conn.end_stream(sub.stream_id, StatusCode.DATA_LOSS, "server fell behind; frames were lost")
