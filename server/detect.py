@@ -18,8 +18,10 @@ import numpy as np
 class DetectorOptions:
     cascade: str = "haarcascade_frontalface_default.xml"   # a file in cv2.data.haarcascades, or a path
     detect_width: int = 320       # the image is downscaled to this width first (cost grows with pixels)
+    # Measured (docs/capture.md): every setting finds the face on 100% of the real frontal clips' frames;
+    # on 70 near-frontal renders scale 1.1 / 3 neighbours finds 67% (1.2: 63%, 1.05: 77% at ~2x the cost).
     scale_factor: float = 1.1
-    min_neighbors: int = 4
+    min_neighbors: int = 3
     min_face_fraction: float = 0.12   # smallest face, as a fraction of the image's shorter side
     equalize: str = "hist"        # "hist", "clahe" or "none"
     max_faces: int = 1
@@ -32,9 +34,11 @@ class Detection:
 
 
 # Haar box -> tight 68-point box (see docs/capture.md): the landmark box's centre relative to the Haar
-# box centre, and its longer side, in Haar-box widths. Medians over 385 frames of the real clips d3, d18
-# and WDA (the default cascade's box against dlib's reference landmarks): dx -0.02, dy 0.17, side 0.85.
-BOX_TO_LANDMARKS = {"dx": 0.0, "dy": 0.17, "side": 0.85}
+# box centre, and its longer side, in Haar-box widths. Medians over 47 detected near-frontal renders
+# with exact labels: dx 0.01, dy 0.22, side 0.96. (Cross-check on real clips, the same cascade against
+# dlib's reference landmarks on d3/d18/WDA, 385 frames: dx -0.02, dy 0.17, side 0.85; the model is
+# trained for detector crops off by up to ~7% in position and +-22% in size, which covers both.)
+BOX_TO_LANDMARKS = {"dx": 0.0, "dy": 0.22, "side": 0.96}
 
 
 class CascadeDetector:
