@@ -421,3 +421,18 @@ def test_async_subscribe_reconnects_with_backoff():
 
     got = asyncio.run(main())
     assert stats.reconnects == 1 and len(got) == 2
+
+
+def test_keepalive_pings_keep_a_quiet_connection_open(monkeypatch):
+    from facemocap.client import library
+    monkeypatch.setattr(library, "KEEPALIVE_S", 0.1)
+    server = make_server(idle_timeout_s=0.5)
+    try:
+        with Client(port=server.port) as c:
+            it = c.watch_health()                       # nothing flows on this stream until a change
+            assert next(it)["status"] == "UNKNOWN"
+            threading.Timer(1.5, server.set_health, ("SERVING",)).start()
+            assert next(it)["status"] == "SERVING"      # still connected after 3 idle timeouts
+            assert c.rtt_ns is not None
+    finally:
+        server.close()
