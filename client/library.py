@@ -225,7 +225,9 @@ def _decode(codec: FrameCodec, message: Any) -> Frame:
 
 
 def _backoff(attempt: int) -> float:
-    """Exponential backoff with jitter, 0.1 s doubling to 5 s (gRPC's connection-backoff shape)."""
+    """Jittered exponential backoff, 0.1 s doubling to 5 s. gRPC's connection backoff has the same
+    shape (±20 % jitter) starting at 1 s up to 120 s; a local daemon restarts in seconds, so we start
+    and cap lower."""
     return min(5.0, 0.1 * 2 ** attempt) * random.uniform(0.8, 1.2)
 
 
