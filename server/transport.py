@@ -280,15 +280,15 @@ class _ServerConnection(asyncio.Protocol):
             ev = self.proto.next_event()
             if ev is NEED_DATA or ev is CLOSED:
                 return
-            if isinstance(ev, Hello):
-                self._on_hello(ev)
-            elif isinstance(ev, Request):
-                self.server._on_request(self, ev)
-            elif isinstance(ev, Credit):
+            if isinstance(ev, Credit):          # the most frequent event: first
                 sub = self.subs.get(ev.stream_id)
                 if sub is not None:
                     sub.credits = min(sub.credits + ev.n, self.proto.limits.max_credit)
                     sub.flush()
+            elif isinstance(ev, Request):
+                self.server._on_request(self, ev)
+            elif isinstance(ev, Hello):
+                self._on_hello(ev)
             elif isinstance(ev, Cancel):
                 self._on_cancel(ev.stream_id)
             elif isinstance(ev, Ping):
