@@ -1,7 +1,7 @@
 """Measurements behind the capture defaults (docs/capture.md). Not tests: numbers to report.
 
     python -m facemocap.server.measure filters            # jitter (still face) and lag (moving face)
-    python -m facemocap.server.measure detect [--every N] # cascade settings on the real clips
+    python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
@@ -68,6 +68,179 @@ def cmd_filters(args) -> None:
         print(json.dumps(r))
 
 
+# --- video clips ------------------------------------------------------------------------------------
+
+def _frames(path: Path, pad_to: tuple[int, int] | None = None):
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    while True:
+        ok, image = cap.read()
+        if not ok:
+            break
+        if pad_to is not None:
+            h, w = image.shape[:2]
+            scale = min(1.0, pad_to[0] / w, pad_to[1] / h)
+            if scale < 1.0:
+                image = cv2.resize(image, (int(w * scale), int(h * scale)), interpolation=cv2.INTER_AREA)
+                h, w = image.shape[:2]
+            left, top = (pad_to[0] - w) // 2, (pad_to[1] - h) // 2
+            image = cv2.copyMakeBorder(image, top, pad_to[1] - h - top, left, pad_to[0] - w - left,
+                                       cv2.BORDER_CONSTANT, value=(0, 0, 0))
+        yield image
+    cap.release()
+
+
+def _one_core() -> str:
+    import os
+    if hasattr(os, "sched_setaffinity"):
+        core = sorted(os.sched_getaffinity(0))[-1]
+        os.sched_setaffinity(0, {core})
+        return f"pinned to core {core}"
+    return "not pinned (no sched_setaffinity here)"
+
+
+def cmd_pipeline(args) -> None:
+    """Per-stage processing time of tracked frames on one core: a real clip padded to 640x480."""
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    pinned = _one_core()
+    clip = Path(args.clip) if args.clip else SHARED_VIDEOS / "d18.mp4"
+    frames = list(_frames(clip, (640, 480)))
+    pipeline = Pipeline(PipelineOptions(threads=1))
+    rows = []
+    for rep in range(args.repeat):
+        for i, image in enumerate(frames):
+            f = pipeline.process(image, int((rep * len(frames) + i) * 1e9 / 30))
+            if rep or i >= 10:
+                rows.append((f.timings_ms, f.face and f.timings_ms["detect"] == 0.0))
+    tracked = [t for t, is_tracked in rows if is_tracked]
+    out = {"clip": clip.name, "frames": len(rows), "tracked_frames": len(tracked), "cpu": pinned,
+           "model": None if pipeline.model is None else pipeline.model.info.describe()}
+    for name in pipeline.stage_names:
+        v = np.array([t[name] for t in tracked]) if tracked else np.zeros(1)
+        out[name] = {"median_ms": round(float(np.median(v)), 3), "p99_ms": round(float(np.percentile(v, 99)), 3)}
+    print(json.dumps(out, indent=1))
+
+
+def clip_report(pipeline, frames) -> dict:
+    faces, acquired_at, lost_at = [], [], []
+    was = False
+    for i, image in enumerate(frames):
+        f = pipeline.process(image, int(i * 1e9 / 30))
+        faces.append(bool(f.face))
+        if f.face and not was:
+            acquired_at.append(i)
+        if was and not f.face:
+            lost_at.append(i)
+        was = f.face
+    faces_arr = np.array(faces)
+    gaps = []   # lengths of no-face runs after a face had been seen
+    run = 0
+    for i, face in enumerate(faces):
+        if not face:
+            run += 1
+        else:
+            if run and i - run > 0:
+                gaps.append(run)
+            run = 0
+    return {"frames": len(faces), "face_rate": round(float(faces_arr.mean()), 4),
+            "acquisitions": pipeline.counters["acquired"], "detections": pipeline.counters["detections"],
+            "lost": pipeline.counters["lost"], "no_face_runs": gaps}
+
+
+def cmd_clips(args) -> None:
+    """Face-present rate on the frontal clips; acquisitions and no-face runs on the Hamilton clip."""
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    for name in (*FRONTAL_CLIPS, "d13", "short_hamilton_clip"):
+        path = SHARED_VIDEOS / f"{name}.mp4"
+        if not path.is_file():
+            print(json.dumps({"clip": name, "error": "not found"}))
+            continue
+        pipeline = Pipeline(PipelineOptions(threads=1))
+        report = clip_report(pipeline, _frames(path))
+        print(json.dumps({"clip": name, **report}))
+
+
+# --- synthetic end to end --------------------------------------------------------------------------
+
+def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """The rotation relative to the ray from the camera to the face (what the renderer's ground truth
+    is: it renders every face as if centred on the optical axis, then places it in the image)."""
+    import cv2
+    ray = np.asarray(translation, np.float64) / max(np.linalg.norm(translation), 1e-9)
+    axis = np.cross([0.0, 0.0, 1.0], ray)
+    angle = np.arcsin(np.clip(np.linalg.norm(axis), -1.0, 1.0))
+    r_ray, _ = cv2.Rodrigues(axis / max(np.linalg.norm(axis), 1e-12) * angle)
+    return r_ray.T @ rotation
+
+
+def synthetic_report(pipeline, face, frames: int) -> dict:
+    """Landmark error (px and NME), pose error (deg) and blink/wink detection against the truth."""
+    import cv2
+    from facemocap.server.pose import euler_from_rotation, rotation_error_deg, rotation_from_euler
+    nme, px, rot_err, ypr_err, faces = [], [], [], [], 0
+    events_true, events_found = [], []
+    for i in range(frames):
+        image, truth = face.frame(i)
+        f = pipeline.process(image, int(i * 1e9 / face.fps), None)
+        gt = np.asarray(truth["landmarks"], np.float64)
+        iod = np.linalg.norm(gt[45] - gt[36])
+        if f.face and f.landmarks is not None:
+            faces += 1
+            d = np.linalg.norm(f.landmarks - gt, axis=1)
+            px.append(d.mean())
+            nme.append(d.mean() / iod)
+        if f.pose is not None:
+            r_est, _ = cv2.Rodrigues(f.pose.rvec)
+            r_est = _allocentric(r_est, f.pose.translation)
+            r_true = rotation_from_euler(truth["yaw"], truth["pitch"], truth["roll"])
+            rot_err.append(rotation_error_deg(r_est, r_true))
+            ypr_err.append(np.abs(np.array(euler_from_rotation(r_est)) - [truth["yaw"], truth["pitch"], truth["roll"]]))
+        for name in ("blink", "wink_left", "wink_right"):
+            if truth.get(name):
+                events_true.append((name, i))
+        events_found += [(e, i) for e in f.events]
+    # Truth episodes: runs of frames flagged blink / wink_*; a found event matches an episode of the
+    # same kind if it fires within the episode or 3 frames around it.
+    episodes = []
+    for name in ("blink", "wink_left", "wink_right"):
+        idx = sorted(i for n, i in events_true if n == name)
+        for i in idx:
+            if episodes and episodes[-1][0] == name and i - episodes[-1][2] <= 1:
+                episodes[-1][2] = i
+            else:
+                episodes.append([name, i, i])
+    matched, used = 0, set()
+    for name, a, b in episodes:
+        for k, (e, i) in enumerate(events_found):
+            if k not in used and e == name and a - 3 <= i <= b + 3:
+                matched += 1
+                used.add(k)
+                break
+    ypr = np.array(ypr_err) if ypr_err else np.zeros((1, 3))
+    return {
+        "frames": frames, "face_rate": round(faces / frames, 4),
+        "landmark_nme_median": round(float(np.median(nme)), 4) if nme else None,
+        "landmark_nme_mean": round(float(np.mean(nme)), 4) if nme else None,
+        "landmark_px_median": round(float(np.median(px)), 2) if px else None,
+        "pose_error_deg_median": round(float(np.median(rot_err)), 2) if rot_err else None,
+        "pose_error_deg_p90": round(float(np.percentile(rot_err, 90)), 2) if rot_err else None,
+        "yaw_pitch_roll_abs_error_deg_median": [round(float(v), 2) for v in np.median(ypr, axis=0)],
+        "true_eye_episodes": len(episodes), "detected_events": len(events_found), "matched": matched,
+        "false_events": len(events_found) - matched,
+        "episodes": [f"{n}@{a}-{b}" for n, a, b in episodes], "events": [f"{e}@{i}" for e, i in events_found],
+    }
+
+
+def cmd_synthetic(args) -> None:
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    from facemocap.synth import SyntheticFace
+    face = SyntheticFace(width=640, height=480, fps=30, seed=args.seed)
+    frames = args.loops * face.frames
+    for name in args.filters.split(","):
+        pipeline = Pipeline(PipelineOptions(threads=1, filter=name))
+        print(json.dumps({"filter": name, "seed": args.seed, **synthetic_report(pipeline, face, frames)}))
+
+
 # --- entry -----------------------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +250,17 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("filters")
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise, px per coordinate")
     p.set_defaults(func=cmd_filters)
+    p = sub.add_parser("pipeline")
+    p.add_argument("--clip", help="video (default ../shared/data/videos/d18.mp4), padded to 640x480")
+    p.add_argument("--repeat", type=int, default=3)
+    p.set_defaults(func=cmd_pipeline)
+    p = sub.add_parser("clips")
+    p.set_defaults(func=cmd_clips)
+    p = sub.add_parser("synthetic")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loops", type=int, default=1)
+    p.add_argument("--filters", default="one_euro,kalman,none")
+    p.set_defaults(func=cmd_synthetic)
     args = parser.parse_args(argv)
     args.func(args)
     return 0
