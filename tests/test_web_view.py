@@ -123,13 +123,25 @@ needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium 
                                     "(Debian: apt-get install -y chromium; .ci/run installs it)")
 
 
-def screenshot(url: str, path, tmp_path, size=(1280, 760), budget_ms=1500) -> np.ndarray:
+def screenshot(url: str, path, tmp_path, size=(1280, 760), budget_ms=600) -> np.ndarray:
     cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
            "--disable-background-networking", "--disable-component-update", "--disable-sync",
            "--hide-scrollbars", f"--user-data-dir={tmp_path / 'chromium-profile'}",
            f"--window-size={size[0]},{size[1]}", f"--virtual-time-budget={budget_ms}",
            f"--screenshot={path}", url]
-    subprocess.run(cmd, check=True, timeout=120, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = tmp_path / "chromium.log"
+    # Under heavy CPU load headless Chromium has been seen to stall taking the screenshot (the page
+    # had stopped making requests, so not waiting on us): such a run is retried, twice at most.
+    for attempt in range(3):
+        with open(log, "w") as err:
+            try:
+                subprocess.run(cmd, check=True, timeout=90, stdout=subprocess.DEVNULL, stderr=err)
+                break
+            except subprocess.TimeoutExpired:
+                if attempt == 2:
+                    raise AssertionError(f"Chromium stalled 3 times; its log ends:\n{log.read_text()[-3000:]}")
+            except subprocess.CalledProcessError as e:
+                raise AssertionError(f"Chromium failed ({e}); its log ends:\n{log.read_text()[-3000:]}") from None
     img = cv2.imread(str(path))
     assert img is not None, "Chromium wrote no screenshot"
     return img[:, :, ::-1]  # RGB

@@ -33,7 +33,9 @@ def server():
     def publish():
         i = 0
         while not stop.is_set():
-            s.publish(helpers.make_frame(i, preview=jpeg))   # the transport strips it for others
+            # a preview with every 6th frame (10 a second, the daemon's default); the transport
+            # strips it for subscribers that did not ask
+            s.publish(helpers.make_frame(i, preview=jpeg if i % 6 == 0 else None))
             i += 1
             time.sleep(1 / 60)
 
