@@ -205,6 +205,7 @@ class HeadShape:
         self.brow_outer = 0.667 * i.eye_spacing ** 0.5 * (0.6 + 0.4 * i.eye_size)
         self.brow_inner = 0.148 * i.eye_spacing
         self.brow_y = 0.012 - i.brow_height          # population mean brow peak 0.27 (raised brows are common)
+        self._bumps = self._bump_table()
         # Eyeball centres: just deep enough that the lids wrap them.
         self.eye_center = {}
         for s in (-1, 1):
@@ -281,18 +282,32 @@ class HeadShape:
                       [0.0, 0.075, 0.09, 0.16, 0.25, 0.26, 0.20, 0.08, 0.0]) * i.nose_height
         sig = np.interp(ny, [-0.2, 0.1, 0.3, 0.45, 0.55], [0.07, 0.062, 0.068, 0.085, 0.09]) * i.nose_width
         r = h * np.exp(-(x / sig) ** 2)
-        r += 0.085 * i.nose_height * _gauss(ax - 0.12 * i.nose_width, 0.055 * i.nose_width, ny - 0.50, 0.05)
         r += 0.05 * np.exp(-((y + 0.17 - self.brow_y * 0.5) / 0.1) ** 2) * np.exp(-(x / 0.6) ** 4)   # brow ridge
-        r -= 0.10 * _gauss(ax - self.eye_cx, 0.17, y - 0.0, 0.13)                                   # sockets
-        r += 0.045 * i.cheeks * _gauss(ax - 0.52, 0.16, y - 0.33 * i.face_length, 0.14)            # cheekbones
-        r += 0.09 * _gauss(ax - 0.66, 0.16, y - 0.12, 0.32)          # zygoma and temples: a flatter face front
-        my = self.mouth_y
-        r += 0.055 * _gauss(x, 0.30 * i.mouth_width, y - (my - 0.06), 0.07) * i.upper_lip
-        r -= 0.012 * _gauss(x, 0.03, y - (my - 0.15), 0.06)                                          # philtrum
-        r += 0.05 * _gauss(x, 0.26 * i.mouth_width, y - (my + 0.08), 0.07) * i.lower_lip
-        r -= 0.02 * _gauss(x, 0.25, y - (my + 0.22), 0.05)                                           # labiomental
-        r += 0.05 * i.chin_depth * _gauss(x, 0.25 * i.chin_width, y - (my + 0.40), 0.12)           # chin
+        # The Gaussian bumps (_bump_table), all at once: (N, K), weighted by their amplitudes.
+        a, cx, sx, cy, sy = self._bumps
+        dx = (ax[..., None] - cx) / sx
+        dy = (y[..., None] - cy) / sy
+        r += np.exp(-(dx * dx + dy * dy)) @ a
         return r
+
+    def _bump_table(self):
+        """(amplitude, x centre, x sigma, y centre, y sigma) of the facial bumps (|x| is used, all are
+        symmetric): alae, eye sockets, cheekbones, zygoma and temples (a flatter face front), upper
+        lip, philtrum, lower lip, labiomental groove, chin."""
+        i = self.ident
+        nl, nw, my = self.nose_len / 0.43, i.nose_width, self.mouth_y
+        rows = [
+            (0.085 * i.nose_height, 0.12 * nw, 0.055 * nw, 0.50 * nl, 0.05 * nl),
+            (-0.10, self.eye_cx, 0.17, 0.0, 0.13),
+            (0.045 * i.cheeks, 0.52, 0.16, 0.33 * i.face_length, 0.14),
+            (0.09, 0.66, 0.16, 0.12, 0.32),
+            (0.055 * i.upper_lip, 0.0, 0.30 * i.mouth_width, my - 0.06, 0.07),
+            (-0.012, 0.0, 0.03, my - 0.15, 0.06),
+            (0.05 * i.lower_lip, 0.0, 0.26 * i.mouth_width, my + 0.08, 0.07),
+            (-0.02, 0.0, 0.25, my + 0.22, 0.05),
+            (0.05 * i.chin_depth, 0.0, 0.25 * i.chin_width, my + 0.40, 0.12),
+        ]
+        return tuple(np.array(c, np.float64) for c in zip(*rows))
 
     def _static_z(self, x, y):
         """z of the neutral skin at chart points on the front (no eyeball wrap)."""
