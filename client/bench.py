@@ -358,6 +358,7 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
         measuring.start()
         time.sleep(max(0.0, (start - time.monotonic_ns()) / 1e9))
         cpu0, t0, rss = monitor.cpu_seconds(), time.monotonic(), [monitor.rss_mb()]
+        load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
         while time.monotonic_ns() < end:
             time.sleep(min(0.5, max(0.0, (end - time.monotonic_ns()) / 1e9)))
             rss.append(monitor.rss_mb())
@@ -389,6 +390,7 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
                    "rss_mb": None if rss[0] is None else max(rss),     # peak; start/end show growth
                    "rss_start_mb": rss[0], "rss_end_mb": rss[-1]},
         "duration_s": opts.duration_s,
+        "load_average": load,          # the machine's, at the window's start: context for the figures
         "errors": sorted(set(errors)),
         "histograms": {"e2e_us": merged([r["e2e"] for r in recs]).encode().decode(),
                        "transport_us": merged([r["transport"] for r in recs]).encode().decode()},
@@ -399,21 +401,23 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
 
 
 def plan(opts: BenchOptions) -> list[tuple[str, int]]:
-    """(scenario, subscribers) in run order: steady for every N, the others at one N."""
+    """(scenario, subscribers) in run order: steady for every N; each other scenario right after its
+    own steady baseline at the same N, so that the pair sees the same machine (load drifts)."""
     out = [("steady", n) for n in opts.subscribers] if "steady" in opts.scenarios else []
     n = opts.scenario_subscribers
-    if "steady" in opts.scenarios and n not in opts.subscribers and len(opts.scenarios) > 1:
-        out.append(("steady", n))      # the baseline the other scenarios are compared with
-    return out + [(s, n) for s in opts.scenarios if s != "steady"]
+    for s in opts.scenarios:
+        if s != "steady":
+            out += [("steady", n), (s, n)] if "steady" in opts.scenarios else [(s, n)]
+    return out
 
 
 def add_comparisons(configs: list[dict]) -> None:
-    """Each non-steady scenario's e2e p99 relative to steady at the same N (e.g. the stall's effect)."""
-    steady = {c["subscribers"]: c for c in configs if c["scenario"] == "steady"}
-    for c in configs:
-        base = steady.get(c["subscribers"])
-        if c["scenario"] != "steady" and base and base["e2e_ms"]["p99"] and c["e2e_ms"]["p99"]:
-            c["e2e_p99_vs_steady"] = c["e2e_ms"]["p99"] / base["e2e_ms"]["p99"] - 1.0
+    """Each non-steady scenario's e2e p99 relative to the steady run just before it at the same N
+    (e.g. the effect of a stalled subscriber on the others)."""
+    for prev, c in zip(configs, configs[1:]):
+        if (c["scenario"] != "steady" and prev["scenario"] == "steady" and prev["subscribers"] == c["subscribers"]
+                and prev["e2e_ms"]["p99"] and c["e2e_ms"]["p99"]):
+            c["e2e_p99_vs_steady"] = c["e2e_ms"]["p99"] / prev["e2e_ms"]["p99"] - 1.0
 
 
 # --- peers ----------------------------------------------------------------------------------------

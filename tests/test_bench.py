@@ -80,10 +80,12 @@ def test_merging_subscribers_and_clamping():
 
 def test_plan_runs_steady_for_every_count_and_scenarios_at_one():
     opts = bench.BenchOptions(subscribers=[1, 64], scenarios=list(bench.SCENARIOS), scenario_subscribers=16)
-    assert bench.plan(opts) == [("steady", 1), ("steady", 64), ("steady", 16),
-                                ("stalled", 16), ("churn", 16), ("queue", 16)]
+    assert bench.plan(opts) == [("steady", 1), ("steady", 64), ("steady", 16), ("stalled", 16),
+                                ("steady", 16), ("churn", 16), ("steady", 16), ("queue", 16)]
     only = bench.BenchOptions(subscribers=[1, 16], scenarios=["steady"])
     assert bench.plan(only) == [("steady", 1), ("steady", 16)]
+    no_baseline = bench.BenchOptions(subscribers=[1], scenarios=["stalled"], scenario_subscribers=4)
+    assert bench.plan(no_baseline) == [("stalled", 4)]
 
 
 def fake_config(scenario, n, p99, policy="latest"):
@@ -96,11 +98,14 @@ def fake_config(scenario, n, p99, policy="latest"):
 
 
 def test_comparison_with_steady_and_table():
-    configs = [fake_config("steady", 16, 4.0), fake_config("stalled", 16, 4.2), fake_config("queue", 16, 5.0, "queue")]
+    configs = [fake_config("steady", 16, 4.0), fake_config("stalled", 16, 4.2),
+               fake_config("steady", 16, 2.0), fake_config("queue", 16, 2.5, "queue"),
+               fake_config("steady", 4, 2.0), fake_config("churn", 16, 9.0)]
     bench.add_comparisons(configs)
     assert "e2e_p99_vs_steady" not in configs[0]
-    assert configs[1]["e2e_p99_vs_steady"] == pytest.approx(0.05)
-    assert configs[2]["e2e_p99_vs_steady"] == pytest.approx(0.25)
+    assert configs[1]["e2e_p99_vs_steady"] == pytest.approx(0.05)   # against the run just before it
+    assert configs[3]["e2e_p99_vs_steady"] == pytest.approx(0.25)
+    assert "e2e_p99_vs_steady" not in configs[5]                   # no baseline at the same N
     report = {"facemocap": "0.1.0", "commit": "abc", "date": "2026-01-01T00:00:00+00:00",
               "source": "synthetic", "paced": True, "machine": bench.machine_description(),
               "configurations": configs,

@@ -38,7 +38,7 @@ def test_every_scenario_is_measured(test_pattern_server, tmp_path):
     report = bench.run_bench(opts)
     configs = report["configurations"]
     assert [(c["scenario"], c["subscribers"]) for c in configs] == [
-        ("steady", 2), ("stalled", 2), ("churn", 2), ("queue", 2)]
+        ("steady", 2), ("steady", 2), ("stalled", 2), ("steady", 2), ("churn", 2), ("steady", 2), ("queue", 2)]
     for c in configs:
         assert not c["errors"], c["errors"]
         assert set(c["e2e_ms"]) == PCT and set(c["transport_ms"]) == PCT
@@ -49,10 +49,10 @@ def test_every_scenario_is_measured(test_pattern_server, tmp_path):
         assert c["fps"] > 0 and c["source_fps"] == 60.0
         assert c["daemon"]["cpu_percent"] is not None and c["daemon"]["rss_mb"] > 0
         assert c["stages_ms"] and set(c["stages_ms"]) <= set(DUMMY_STAGES)
-    assert configs[2]["churn_visits"] >= 1
-    assert configs[3]["policy"] == "queue" and configs[3]["drops"]["total"] == 0   # lossless
-    for c in configs[1:]:
-        assert "e2e_p99_vs_steady" in c
+    assert configs[4]["churn_visits"] >= 1
+    assert configs[6]["policy"] == "queue" and configs[6]["drops"]["total"] == 0   # lossless
+    for c in configs:
+        assert ("e2e_p99_vs_steady" in c) == (c["scenario"] != "steady")
     path = tmp_path / "bench.json"
     path.write_text(json.dumps(report))
     assert json.loads(path.read_text())["configurations"][0]["subscribers"] == 2
