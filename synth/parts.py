@@ -298,6 +298,30 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         crease = np.exp(-((yn - crease_y) / 0.01) ** 2) * 0.18
         dark = np.clip(lash + lower + crease, 0, 0.9)
         tex[near] *= (1 - dark)[..., None]
+    # Age: forehead lines, nasolabial folds, crow's feet, lines under the eyes.
+    if look.age > 0:
+        wr = np.zeros(shape, np.float32)
+        band = (y > -0.75) & (y < 1.0) & (ax < 0.8)
+        xb, yb = x[band], y[band]
+        axb = np.abs(xb)
+        lines = np.zeros(xb.shape)
+        top = head.brow_upper(1, 0.5) - 0.08
+        for k in range(3):                                      # forehead: gently curved lines
+            yl = top - 0.09 * k - 0.05 * (axb / 0.5) ** 2
+            lines += np.exp(-((yb - yl) / 0.008) ** 2) * (axb < 0.5 - 0.08 * k)
+        # Nasolabial folds: from beside the alae to outside the mouth corners.
+        t = np.clip((yb - 0.48) / (head.mouth_y + 0.12 - 0.48), 0, 1)
+        xf = 0.2 * head.ident.nose_width + (head.mouth_xc + 0.06 - 0.2 * head.ident.nose_width) * t ** 0.8
+        lines += 1.6 * np.exp(-((axb - xf) / 0.012) ** 2) * ((yb > 0.48) & (yb < head.mouth_y + 0.12))
+        # Crow's feet: short rays from the outer eye corners.
+        ox = head.eye_cx + head.eye_hw + 0.04
+        for ang in (-0.5, 0.0, 0.5):
+            d = np.abs((yb - 0.01) - np.tan(ang) * (axb - ox))
+            lines += np.exp(-(d / 0.006) ** 2) * ((axb > ox) & (axb < ox + 0.1))
+        under = np.exp(-((yb - (head.eye_chord_y(1, 0.5) + head.eye_hl + 0.05)) / 0.012) ** 2) * (np.abs(axb - head.eye_cx) < 0.12)
+        lines += under
+        wr[band] = lines
+        tex *= (1 - np.clip(0.28 * look.age * wr, 0, 0.5))[..., None]
     # Facial hair.
     if look.facial_hair != "none":
         fh = np.zeros(shape, np.float32)

@@ -23,6 +23,7 @@ class Look:
     skin_detail: float = 1.0
     flush: float = 0.3
     freckles: float = 0.0
+    age: float = 0.0                         # 0 young .. 1 old: wrinkles and folds
     eye_shadow: float = 0.12
     lip_color: tuple = (0.42, 0.42, 0.70)
     lip_strength: float = 0.7
@@ -316,7 +317,7 @@ def sample_look(rng: np.random.Generator) -> Look:
         lip = np.array([0.2, 0.15, 0.6]) * rng.uniform(0.6, 1.1)     # lipstick
     return Look(
         skin=tuple(np.clip(skin, 0.05, 1)), skin_detail=float(rng.uniform(0.3, 1.5)), flush=float(rng.uniform(0, 0.5)),
-        freckles=float(rng.uniform(0, 1)) if rng.random() < 0.15 else 0.0, eye_shadow=float(rng.uniform(0.0, 0.3)),
+        freckles=float(rng.uniform(0, 1)) if rng.random() < 0.15 else 0.0, age=float(rng.beta(1.2, 2.5)), eye_shadow=float(rng.uniform(0.0, 0.3)),
         lip_color=tuple(np.clip(lip, 0, 1)), lip_strength=float(rng.uniform(0.4, 0.9)),
         brow_color=tuple(np.clip(hair * rng.uniform(0.5, 1.0), 0, 1)), brow_density=float(rng.uniform(0.45, 1.0)),
         lashes=float(rng.uniform(0.2, 1.0)), hair_color=tuple(np.clip(hair, 0, 1)), hair_style=style,
