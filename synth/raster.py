@@ -94,6 +94,7 @@ class Light:
     specular: float = 0.25
     shininess: float = 24.0
     shadow: float = 0.0                # 0 = no cast shadows, 1 = fully dark cast shadows
+    shadow_softness: float = 0.0       # penumbra width in shadow-map pixels (~1.5 image pixels each)
 
 
 def rotation_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -124,9 +125,10 @@ def zbuffer(uv: np.ndarray, depth: np.ndarray, width: int, height: int) -> np.nd
 
 
 def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: np.ndarray,
-                  res: float, max_side: int = 320) -> np.ndarray:
+                  res: float, max_side: int = 320, softness: float = 0.0) -> np.ndarray:
     """1 where an owner point sees the light, 0 where another sample is in front of it toward the
-    light (an orthographic shadow map built from all samples, resolution `res` camera units)."""
+    light (an orthographic shadow map built from all samples, resolution `res` camera units).
+    `softness` > 0 averages the test over a 3x3 pattern that many map pixels apart (a penumbra)."""
     l = light_dir / np.linalg.norm(light_dir)
     a = np.cross(l, [0.0, 1.0, 0.0] if abs(l[1]) < 0.9 else [1.0, 0.0, 0.0])
     a /= np.linalg.norm(a)
@@ -146,10 +148,15 @@ def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: n
     buf = np.full(size.prod(), np.inf, np.float32)
     np.minimum.at(buf, pix, q[:, 2].astype(np.float32))
     buf = cv2.erode(buf.reshape(size[1], size[0]), np.ones((3, 3), np.uint8)).ravel()  # fill pinholes
-    ijo = np.clip(np.rint((qo[:, :2] - lo) / res).astype(np.int32), 0, size - 1)
-    nearest = buf[ijo[:, 1] * size[0] + ijo[:, 0]]
-    bias = 4.0 * res
-    return np.clip(1.0 - (qo[:, 2] - nearest - bias) / (4.0 * res), 0.0, 1.0).astype(np.float32)
+    base = (qo[:, :2] - lo) / res
+    bias = 6.0 * res                         # no self-shadowing speckle on smooth skin
+    taps = [(0.0, 0.0)] if softness <= 0 else [(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    lit = np.zeros(len(qo), np.float32)
+    for dx, dy in taps:
+        ijo = np.clip(np.rint(base + np.array([dx, dy]) * softness).astype(np.int32), 0, size - 1)
+        nearest = buf[ijo[:, 1] * size[0] + ijo[:, 0]]
+        lit += np.clip(1.0 - (qo[:, 2] - nearest - bias) / (4.0 * res), 0.0, 1.0)
+    return lit / len(taps)
 
 
 def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height: int,
@@ -200,7 +207,8 @@ def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height
     ndl = n @ l
     diffuse = np.clip((ndl + 0.15) / 1.15, 0.0, None)              # slight wrap: skin scatters light
     if light.shadow > 0:
-        lit = shadow_factor(pc, l, p, res=1.5 / camera.scale * float(np.median(p[:, 2])))   # ~1.5 px
+        lit = shadow_factor(pc, l, p, res=1.5 / camera.scale * float(np.median(p[:, 2])),   # ~1.5 px
+                            softness=light.shadow_softness)
         diffuse *= 1.0 - light.shadow * (1.0 - lit)
     sky = 0.75 - 0.25 * n[:, 1]
     h = l + view

@@ -61,6 +61,7 @@ class Lighting:
     specular: float = 0.2
     shininess: float = 20.0
     shadow: float = 0.0          # strength of cast shadows
+    shadow_softness: float = 0.0 # penumbra: 0 hard .. 3 soft
 
 
 @dataclass
@@ -135,7 +136,7 @@ def _light(lg: Lighting) -> Light:
     warm = np.array([1 - 0.25 * lg.warmth, 1.0, 1 + 0.2 * lg.warmth]) if lg.warmth >= 0 else \
         np.array([1 - 0.3 * lg.warmth, 1 - 0.08 * lg.warmth, 1 + 0.15 * lg.warmth])
     return Light(direction, lg.key * warm, lg.ambient * np.asarray(lg.ambient_tint), lg.specular,
-                 lg.shininess, lg.shadow)
+                 lg.shininess, lg.shadow, lg.shadow_softness)
 
 
 def _camera(params: FaceParams) -> Camera:
@@ -341,7 +342,8 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
         azimuth=float(rng.uniform(-90, 90)), elevation=float(rng.uniform(-25, 70)), key=float(rng.uniform(0.5, 1.2)),
         ambient=float(rng.uniform(0.25, 0.7)), warmth=float(rng.uniform(-1, 1)),
         ambient_tint=tuple(rng.uniform(0.9, 1.1, 3)), specular=float(rng.uniform(0.02, 0.4)),
-        shininess=float(rng.uniform(8, 40)), shadow=float(rng.uniform(0.4, 1.0)) if rng.random() < 0.4 else 0.0)
+        shininess=float(rng.uniform(8, 40)), shadow=float(rng.uniform(0.4, 1.0)) if rng.random() < 0.4 else 0.0,
+        shadow_softness=float(rng.choice([0.0, rng.uniform(0.5, 3.0)])))
     scene = Scene(
         background=str(rng.choice(["plain", "gradient", "clutter", "noise", "stripes", "mixed"], p=[0.08, 0.15, 0.3, 0.2, 0.07, 0.2])),
         distractors=int(rng.integers(1, 3)) if rng.random() < 0.12 else 0,
