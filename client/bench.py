@@ -276,18 +276,26 @@ class ProcessMonitor:
         if pid is not None:
             try:
                 import psutil
-                self.proc = psutil.Process(pid)
             except ImportError:
-                log.warning("psutil is not installed: no daemon CPU%% / RSS (pip install 'facemocap[bench]')")
+                log.warning("psutil is not installed: no CPU%% / RSS figures (pip install 'facemocap[bench]')")
+                return
+            try:
+                self.proc = psutil.Process(pid)
+            except psutil.Error as e:
+                log.warning("cannot watch process %d: %s", pid, e)
 
     def cpu_seconds(self) -> float | None:
-        if self.proc is None:
+        try:
+            t = self.proc.cpu_times()
+        except Exception:    # no psutil, or the process is gone: no figure rather than a wrong one
             return None
-        t = self.proc.cpu_times()
         return t.user + t.system
 
     def rss_mb(self) -> float | None:
-        return None if self.proc is None else self.proc.memory_info().rss / 2**20
+        try:
+            return self.proc.memory_info().rss / 2**20
+        except Exception:
+            return None
 
 
 def daemon_info(host: str, port: int) -> dict | None:
@@ -357,12 +365,15 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
             target=lambda: result.update(zip(("recs", "errors"), subs.measure(start, end))))
         measuring.start()
         time.sleep(max(0.0, (start - time.monotonic_ns()) / 1e9))
+        workers = [ProcessMonitor(p.pid) for p in subs.procs]   # the bench's own share of the CPU
         cpu0, t0, rss = monitor.cpu_seconds(), time.monotonic(), [monitor.rss_mb()]
+        wcpu0 = [w.cpu_seconds() for w in workers]
         load = [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else None
         while time.monotonic_ns() < end:
             time.sleep(min(0.5, max(0.0, (end - time.monotonic_ns()) / 1e9)))
             rss.append(monitor.rss_mb())
         cpu1, t1 = monitor.cpu_seconds(), time.monotonic()
+        wcpu1 = [w.cpu_seconds() for w in workers]
         measuring.join()
     finally:
         if extra is not None:
@@ -389,6 +400,8 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
         "daemon": {"cpu_percent": None if cpu0 is None else 100.0 * (cpu1 - cpu0) / (t1 - t0),
                    "rss_mb": None if rss[0] is None else max(rss),     # peak; start/end show growth
                    "rss_start_mb": rss[0], "rss_end_mb": rss[-1]},
+        "subscribers_cpu_percent": None if None in wcpu0 + wcpu1 else
+        100.0 * sum(b - a for a, b in zip(wcpu0, wcpu1)) / (t1 - t0),
         "duration_s": opts.duration_s,
         "load_average": load,          # the machine's, at the window's start: context for the figures
         "errors": sorted(set(errors)),
@@ -580,7 +593,7 @@ def format_table(report: dict) -> str:
              f"{report['machine'].get('cpu_count')} cores",
              f"{'scenario':<8} {'subs':>4} {'policy':<6} | {'e2e ms p50':>10} {'p90':>6} {'p99':>6} "
              f"{'max':>7} | {'transport p50':>13} {'p99':>6} | {'fps':>5} {'src':>5} | {'drops':>6} "
-             f"{'max/sub':>7} | {'cpu%':>5} {'rss MB':>6} | vs steady"]
+             f"{'max/sub':>7} | {'cpu%':>5} {'rss MB':>6} | {'bench cpu%':>10} | vs steady"]
     for c in report["configurations"]:
         e, t, d = c["e2e_ms"], c["transport_ms"], c["drops"]
         lines.append(
@@ -588,7 +601,8 @@ def format_table(report: dict) -> str:
             f"{_f(e['p99']):>6} {_f(e['max']):>7} | {_f(t['p50'], '{:.3f}'):>13} {_f(t['p99'], '{:.3f}'):>6} | "
             f"{_f(c['fps'], '{:.1f}'):>5} {_f(c['source_fps'], '{:.1f}'):>5} | {d['total']:>6} "
             f"{max(d['per_subscriber'], default=0):>7} | {_f(c['daemon']['cpu_percent'], '{:.0f}'):>5} "
-            f"{_f(c['daemon']['rss_mb'], '{:.0f}'):>6} | {_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')}")
+            f"{_f(c['daemon']['rss_mb'], '{:.0f}'):>6} | {_f(c.get('subscribers_cpu_percent'), '{:.0f}'):>10} | "
+            f"{_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')}")
         for err in c.get("errors", []):
             lines.append(f"    ! {err}")
     settle = report.get("settle") or {}
