@@ -13,9 +13,9 @@ from facemocap.client.viewers import record
 from facemocap.protocol.frame import Frame, Pose
 from facemocap.protocol.recording import RecordingHeader, RecordingWriter, open_recording
 
-daemon_mod = pytest.importorskip("facemocap.server.daemon")
-from facemocap.server.pipeline import Pipeline  # noqa: E402
-from facemocap.server.sources import SourceOptions  # noqa: E402
+from facemocap.server.daemon import Daemon, DaemonOptions
+from facemocap.server.pipeline import Pipeline
+from facemocap.server.sources import SourceOptions
 
 N = 90
 PERIOD_NS = 10_000_000     # a 100 fps take: a loop of the replay lasts 0.9 s
@@ -42,9 +42,9 @@ def test_record_replay_record_export_keeps_ids_values_and_pacing(tmp_path):
         for i in range(N):
             w.write(take_frame(i, names))
 
-    options = daemon_mod.DaemonOptions(source=f"recording:{original}", port=0,
+    options = DaemonOptions(source=f"recording:{original}", port=0,
                                        source_options=SourceOptions(loop=True))
-    with daemon_mod.Daemon(options, pipeline=pipeline) as daemon:
+    with Daemon(options, pipeline=pipeline) as daemon:
         again = tmp_path / "again.fmcap"
         summary = record("127.0.0.1", daemon.port, again, max_frames=120)
     assert summary.frames == 120
