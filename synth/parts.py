@@ -98,7 +98,7 @@ def _alpha_by_arc_length(head: HeadShape, step: float):
 
 
 def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: float, rng,
-                 cam_pos: np.ndarray) -> list[Samples]:
+                 cam_pos: np.ndarray, project=None, size: tuple[int, int] | None = None) -> list[Samples]:
     """Skin and hair of the head as an (alpha, theta) grid around the visible longitude theta_c.
 
     Geometry, expression and texture are computed on a grid twice as coarse as the splat needs and
@@ -146,6 +146,11 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
 
     # Only the part of the grid that faces the camera (with a margin) goes up to the splat resolution.
     facing = np.einsum("ijk,ijk->ij", normals, cam_pos - p) > 0
+    if project is not None:
+        # Only what lands in the image (a face larger than the image, or placed off its edge).
+        uv = project(p.reshape(-1, 3)).reshape(p.shape[:2] + (2,))
+        m = 3.0 * UPSAMPLE
+        facing &= (uv[..., 0] > -m) & (uv[..., 0] < size[0] + m) & (uv[..., 1] > -m) & (uv[..., 1] < size[1] + m)
     rr, cc = np.flatnonzero(facing.any(axis=1)), np.flatnonzero(facing.any(axis=0))
     if not len(rr):
         return []

@@ -155,8 +155,8 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     """
     if not (8 <= int(width) <= 8192 and 8 <= int(height) <= 8192):
         raise ValueError(f"render size must be 8..8192 pixels a side, got {width}x{height}")
-    if not (np.isfinite(face_px) and 2 <= face_px <= 4 * max(width, height)):
-        raise ValueError(f"face_px must be between 2 and 4x the image size, got {face_px}")
+    if not (np.isfinite(face_px) and 2 <= face_px <= 2 * max(width, height)):
+        raise ValueError(f"face_px must be between 2 and twice the image size, got {face_px}")
     if not np.isfinite(params.camera_distance) or params.camera_distance < 2.0:
         raise ValueError(f"camera_distance must be at least 2 U (the camera would be inside the head), got {params.camera_distance}")
     width, height = int(width), int(height)
@@ -178,7 +178,7 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     spacing = 1.0 * near / scale                       # about a pixel between samples on the face
     theta_c = float(np.arctan2(cam_pos[0], -(cam_pos[2] - 0.1)))
     look = params.look
-    skin = head_samples(head, e, look, theta_c, spacing, rng, cam_pos)
+    skin = head_samples(head, e, look, theta_c, spacing, rng, cam_pos, cam.project, (width, height))
     ears = look.hair_style != "long" or look.hair_open > 92          # long hair covers the ears
     parts = [*skin, *eye_samples(head, e, look, spacing), *(ear_samples(head, look, spacing) if ears else []),
              *long_hair_samples(head, look, spacing, cam_pos, rng)]
