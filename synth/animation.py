@@ -41,7 +41,7 @@ class SyntheticFace:
     VERSION = 1                       # bump when the renderer's output changes (invalidates disk caches)
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
-                 loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float = 0.5,
+                 loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
                  cache_dir: str | os.PathLike | None = None):
         """cache_dir (default: $FACEMOCAP_SYNTH_CACHE if set, else none) keeps the rendered loop on
         disk, so that a second SyntheticFace with the same settings starts at full speed."""
@@ -54,7 +54,8 @@ class SyntheticFace:
         self.frames = max(1, int(round(loop_seconds * fps)))
         self.loop_seconds = self.frames / self.fps
         self.face_px = float(face_px) if face_px else 0.36 * min(width, height)
-        self.render_scale = float(render_scale)
+        # The face is rendered at about 90 px wide and upscaled (a webcam face is rarely sharper).
+        self.render_scale = float(render_scale) if render_scale else min(0.5, 96.0 / self.face_px)
         rng = np.random.default_rng([self.seed, 7])
         base = sample_face(rng)
         # A clean subject for end-to-end scoring: no occluders, no distractors, soft light.
