@@ -18,7 +18,6 @@ from typing import TextIO
 
 from rich.console import Console, Group
 from rich.live import Live
-from rich.table import Table
 from rich.text import Text
 
 from facemocap.client.overlay import group_features
@@ -146,20 +145,31 @@ class FeatureBars:
         cell = (options.max_width + self.GAP) // per_row - self.GAP
         bar_w = max(4, min(BAR_WIDTH, cell - name_w - 7))
         headings = list(self.groups)
+        width = name_w + 1 + bar_w + 6           # every cell the same width: plain padding, no Table
+        pad = " " * self.GAP
         for k in range(0, len(headings), per_row):
-            table = Table(show_header=True, header_style="bold", box=None, pad_edge=False, expand=False,
-                          padding=(0, self.GAP, 0, 0))
             chunk = headings[k:k + per_row]
-            for heading in chunk:
-                table.add_column(heading.capitalize(), no_wrap=True)
+            title = Text(pad.join(h.capitalize().ljust(width) for h in chunk).rstrip(), style="bold")
+            yield title
             columns = [self.groups[h] for h in chunk]
             for r in range(max(len(c) for c in columns)):
-                table.add_row(*(self._cell(c[r], name_w, bar_w) if r < len(c) else "" for c in columns))
-            yield table
+                line = Text()
+                for j, col in enumerate(columns):
+                    if j:
+                        line.append(pad)
+                    line.append_text(self._cell(col[r], name_w, bar_w) if r < len(col) else Text(" " * width))
+                line.rstrip()
+                yield line
 
-    def _cell(self, name: str, name_w: int, bar_w: int) -> str:
+    def _cell(self, name: str, name_w: int, bar_w: int) -> Text:
         v = self.values[name]
-        return f"{name:<{name_w}} {bar(v, bar_w)} {v:5.2f}" if v == v else f"{name:<{name_w}} {bar(v, bar_w)}     –"
+        drawn = bar(v, bar_w)
+        filled = drawn.count("█")
+        cell = Text(f"{name:<{name_w}} ")
+        cell.append(drawn[:filled], style="green")
+        cell.append(drawn[filled:], style="grey35")
+        cell.append(f" {v:5.2f}" if v == v else "     –")
+        return cell
 
 
 def plain_line(stats: StreamStats) -> str:

@@ -33,6 +33,22 @@ MAX_WAIT_S = 1.0          # longest a /frame request is held waiting for a newer
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "[::1]")
 
 
+class _Item:
+    """A received frame and its JSON for the page, built on first request and kept."""
+
+    __slots__ = ("frame", "clock_offset_ns", "_json")
+
+    def __init__(self, frame: Frame, clock_offset_ns: int):
+        self.frame, self.clock_offset_ns, self._json = frame, clock_offset_ns, None
+
+    def json(self) -> dict[str, Any]:
+        if self._json is None:
+            data = frame_json(self.frame, self.clock_offset_ns)
+            data.pop("confidence", None)   # the page does not use it
+            self._json = data
+        return self._json
+
+
 def page_html() -> bytes:
     return resources.files("facemocap.client").joinpath("web_view.html").read_bytes()
 
@@ -44,10 +60,11 @@ class WebView:
         self.stats = StreamStats()
         self._cond = threading.Condition()
         self._version = 0
-        self._frame: dict[str, Any] | None = None
+        self._frame: _Item | None = None
         self._groups: dict[str, list[str]] = {}
+        self._group_names: set[str] = set()
         # Recent previews by frame id: the page asks for the exact JPEG whose landmarks it holds.
-        self._previews: OrderedDict[int, tuple[bytes, dict[str, Any]]] = OrderedDict()
+        self._previews: OrderedDict[int, tuple[bytes, _Item]] = OrderedDict()
         self._server = ThreadingHTTPServer((host, port), _Handler)
         self._server.daemon_threads = True
         self._server.view = self  # type: ignore[attr-defined]
@@ -88,17 +105,18 @@ class WebView:
             self._cond.notify_all()
 
     def update(self, frame: Frame, clock_offset_ns: int = 0) -> None:
+        """Called per received frame; cheap: the page's JSON is built only when a page asks."""
         if not getattr(frame, "t_received_ns", 0):   # not from the client library
             frame.t_received_ns = time.monotonic_ns()
-        data = frame_json(frame, clock_offset_ns)
-        data.pop("confidence", None)   # the page does not use it
+        item = _Item(frame, clock_offset_ns)
         with self._cond:
             self.stats.update(frame, clock_offset_ns=clock_offset_ns)
-            self._frame = data
-            if frame.features and set(frame.features) != {n for g in self._groups.values() for n in g}:
+            self._frame = item
+            if frame.features and set(frame.features) != self._group_names:
                 self._groups = group_features(frame.features)
+                self._group_names = set(frame.features)
             if frame.preview_jpeg:
-                self._previews[frame.frame_id] = (bytes(frame.preview_jpeg), data)
+                self._previews[frame.frame_id] = (bytes(frame.preview_jpeg), item)
                 while len(self._previews) > KEEP_PREVIEWS:
                     self._previews.popitem(last=False)
             self._version += 1
@@ -113,9 +131,10 @@ class WebView:
             s = self.stats
             preview = None
             if self._previews:
-                pid, (_, pframe) = next(reversed(self._previews.items()))
-                preview = {"id": pid, "url": f"/preview.jpg?id={pid}", "frame": pframe}
-            return {"version": self._version, "frame": self._frame, "preview": preview,
+                pid, (_, pitem) = next(reversed(self._previews.items()))
+                preview = {"id": pid, "url": f"/preview.jpg?id={pid}", "frame": pitem.json()}
+            return {"version": self._version, "frame": None if self._frame is None else self._frame.json(),
+                    "preview": preview,
                     "groups": self._groups, "lit_events": s.lit_events(),
                     "stats": {"state": s.state, "fps": round(s.fps, 1),
                               "capture_fps": round(s.capture_fps, 1), "drops": s.drops,
