@@ -48,10 +48,14 @@ class Kind(int, Enum):
     GOAWAY = 10    # either way, stream 0: the sender is closing the connection
 
 
-# Which kinds each side may receive, and whether they live on stream 0.
-_CONNECTION_KINDS = {Kind.HELLO, Kind.WELCOME, Kind.PING, Kind.PONG, Kind.GOAWAY}
-_SERVER_RECEIVES = {Kind.HELLO, Kind.REQUEST, Kind.CANCEL, Kind.CREDIT, Kind.PING, Kind.PONG, Kind.GOAWAY}
-_CLIENT_RECEIVES = {Kind.WELCOME, Kind.DATA, Kind.END, Kind.PING, Kind.PONG, Kind.GOAWAY}
+# Which kinds each side may receive, and whether they live on stream 0. Plain ints: an Enum member
+# hashes in Python code, and these are looked up for every frame.
+_KINDS = {k.value: k for k in Kind}
+_CONNECTION_KINDS = frozenset(int(k) for k in (Kind.HELLO, Kind.WELCOME, Kind.PING, Kind.PONG, Kind.GOAWAY))
+_SERVER_RECEIVES = frozenset(int(k) for k in (Kind.HELLO, Kind.REQUEST, Kind.CANCEL, Kind.CREDIT, Kind.PING,
+                                              Kind.PONG, Kind.GOAWAY))
+_CLIENT_RECEIVES = frozenset(int(k) for k in (Kind.WELCOME, Kind.DATA, Kind.END, Kind.PING, Kind.PONG,
+                                              Kind.GOAWAY))
 
 
 @dataclass(frozen=True)
@@ -321,7 +325,7 @@ class Connection:
                 raise _Fail(StatusCode.DATA_LOSS,
                             f"connection closed mid-frame ({len(self._buf) - self._pos} of {HEADER_SIZE + length} bytes)")
             return NEED_DATA
-        payload = bytes(self._buf[self._pos + HEADER_SIZE:end])
+        payload = self._buf[self._pos + HEADER_SIZE:end]     # a bytearray copy; msgpack reads it as is
         self._pos = end
         if self._pos == len(self._buf):
             self._buf.clear()
@@ -344,23 +348,23 @@ class Connection:
         # Everything here is decided from the 12 header bytes alone, before any payload is buffered.
         if reserved != 0:
             raise _Fail(StatusCode.INVALID_ARGUMENT, "reserved header bits must be zero")
-        try:
-            kind = Kind(kind_n)
-        except ValueError:
-            raise _Fail(StatusCode.UNIMPLEMENTED, f"unknown frame kind {kind_n}") from None
+        kind = _KINDS.get(kind_n)
+        if kind is None:
+            raise _Fail(StatusCode.UNIMPLEMENTED, f"unknown frame kind {kind_n}")
         limit = self.limits.max_frame_size if self._greeted else self.limits.max_metadata_size
         if length > limit:
             raise _Fail(StatusCode.RESOURCE_EXHAUSTED, f"frame of {length} bytes exceeds the limit of {limit}")
-        if kind not in self._receives:
+        if kind_n not in self._receives:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"{kind.name} may not be sent to a {self.role.value}")
         first = Kind.HELLO if self.role is SERVER else Kind.WELCOME
         if not self._greeted and kind is not first and kind is not Kind.GOAWAY:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"expected {first.name} first, got {kind.name}")
         if self._greeted and kind is first:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"duplicate {kind.name}")
-        if (kind in _CONNECTION_KINDS) != (stream_id == 0):
+        on_connection = kind_n in _CONNECTION_KINDS
+        if on_connection != (stream_id == 0):
             raise _Fail(StatusCode.INVALID_ARGUMENT,
-                        f"{kind.name} must be on stream 0" if kind in _CONNECTION_KINDS
+                        f"{kind.name} must be on stream 0" if on_connection
                         else f"{kind.name} needs a stream id other than 0")
         if stream_id > MAX_STREAM_ID:
             raise _Fail(StatusCode.INVALID_ARGUMENT, "stream id above 2^31-1")
@@ -368,7 +372,7 @@ class Connection:
             if stream_id <= self.last_stream_id:
                 raise _Fail(StatusCode.INVALID_ARGUMENT,
                             f"stream id {stream_id} not above the last one ({self.last_stream_id})")
-        elif stream_id > self.last_stream_id and kind not in _CONNECTION_KINDS:
+        elif stream_id > self.last_stream_id and not on_connection:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"{kind.name} on stream {stream_id}, which was never opened")
         return kind
 

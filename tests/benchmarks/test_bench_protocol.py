@@ -62,6 +62,28 @@ def test_bench_frame_encode_decode(benchmark):
     np.testing.assert_array_equal(g.landmarks, f.landmarks)
 
 
+def test_bench_parse_one_data_frame(benchmark):
+    """The sans-IO receive path for one face frame: header checks, payload cap, msgpack → Data event."""
+    from facemocap.protocol.connection import CLIENT, MAGIC, NEED_DATA, SERVER, Connection, Data
+    codec = FrameCodec(FEATURES, STAGES)
+    server, client = Connection(SERVER), Connection(CLIENT)
+    client.receive_data(server.send_welcome("bench", {}))
+    client.next_event()
+    server.open_streams.add(1)
+    sid, _ = client.send_request("frames.subscribe")
+    wire = server.send_data_raw(sid, codec.encode(realistic_frame(1)))
+    assert not wire.startswith(MAGIC)
+
+    def parse():
+        client.receive_data(wire)
+        ev = client.next_event()
+        assert client.next_event() is NEED_DATA
+        return ev
+
+    ev = benchmark(parse)
+    assert isinstance(ev, Data) and ev.message[1] == 1
+
+
 def test_bench_publish_cost_in_the_capture_thread(benchmark):
     """What publish() costs the capture loop while 16 subscribers (another process) are attached."""
     server = FrameServer(ServerOptions(port=0), codec=FrameCodec(FEATURES, STAGES)).start()
