@@ -681,3 +681,62 @@ def test_both_bridges_follow_the_synthetic_faces_true_pose_and_eyes():
         # eyes: leftEyeWid is the eye on the image's left (the renderer's "left" too)
         for value, opened in ((v[7], truth["eye_open_left"]), (v[8], truth["eye_open_right"])):
             assert (value < 0.05) if opened < 0.1 else (value > 0.15)
+
+
+@pytest.mark.slow
+def test_the_real_daemon_pipeline_to_unity_and_vmc(tmp_path, unity):
+    """The capture daemon (detect, track, PLACEHOLDER landmark model, pose, features) on rendered
+    synthetic faces -> both bridges. Plumbing, not accuracy: the placeholder answers a mean face."""
+    from facemocap.client.vmc import VmcOptions, run_vmc_bridge
+    from facemocap.server.daemon import Daemon, DaemonOptions
+    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    from facemocap.server.placeholder import write_placeholder_model
+    from facemocap.server.sources import Captured, Source
+    from facemocap.synth.animation import SyntheticFace
+
+    face = SyntheticFace(fps=4)
+    images = [face.frame(i)[0] for i in (0, 2, 12, 14)]
+
+    class Rendered(Source):
+        kind = "test"
+
+        def __init__(self):
+            self.i = 0
+
+        def read(self):
+            time.sleep(1 / 30)
+            self.i += 1
+            return Captured(images[self.i % len(images)], time.monotonic_ns(), self.i)
+
+    model = LandmarkModel.load(write_placeholder_model(tmp_path / "placeholder.onnx"))
+    # the placeholder's confidence only reflects brightness: accept its faces (as tests/test_daemon.py)
+    pipeline = Pipeline(PipelineOptions(track_threshold=0.05, acquire_threshold=0.05), model=model)
+    d = Daemon(DaemonOptions(port=0), source=Rendered(), pipeline=pipeline).start()
+    server = unity()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(30)
+    stop = threading.Event()
+    threads = [threading.Thread(target=run_unity_bridge, daemon=True,
+                                args=("127.0.0.1", d.port, UnityOptions(port=server.port), stop)),
+               threading.Thread(target=run_vmc_bridge, daemon=True,
+                                args=("127.0.0.1", d.port, VmcOptions(port=rx.getsockname()[1]), stop))]
+    try:
+        for t in threads:
+            t.start()
+        datagrams = [rx.recv(65536) for _ in range(10)]
+        server.wait_messages(10, timeout=30)
+        stop.set()
+        for t in threads:
+            t.join(10)
+    finally:
+        stop.set()
+        d.stop()
+        rx.close()
+    assert not any(t.is_alive() for t in threads)
+    assert len(server.messages()) >= 10
+    server.assert_one_message_per_read(60)
+    for m in server.messages():
+        assert_plausible(parse_like_unity(m))
+    assert all(g.startswith(b"#bundle\0") and b"/VMC/Ext/Bone/Pos" in g for g in datagrams)
