@@ -53,6 +53,19 @@ def _eval_video(args) -> int:
     return 0
 
 
+def _eval_synth(args) -> int:
+    from facemocap.server.landmarks import ModelUnavailable
+    from facemocap.tools.evaluate import evaluate_synthetic
+
+    try:
+        result = evaluate_synthetic(Path(args.val_dir), args.model)
+    except (FileNotFoundError, ValueError, ModelUnavailable) as e:
+        print(f"facemocap eval-synth: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(result, indent=1))
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser("eval", help="score the product's landmarks on a labelled image set (NME, AUC, per region)",
                        description="Run the product's image -> landmarks path over SET_DIR/annotations.jsonl "
@@ -77,3 +90,8 @@ def register(sub) -> None:
     v.add_argument("--json", action="store_true", help="print the result as JSON")
     v.add_argument("--series", action="store_true", help="with --json: include the per-frame series")
     v.set_defaults(func=_eval_video)
+
+    y = sub.add_parser("eval-synth", help="score the model on held-out rendered crops (render_dataset val split)")
+    y.add_argument("val_dir", help="e.g. data/synth-v1/val")
+    y.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
+    y.set_defaults(func=_eval_synth)

@@ -231,3 +231,57 @@ def compare_video(video: Path, reference: Path, model_path: Path | None = None, 
     result["series"] = {"ours": {k: [None if np.isnan(v) else round(float(v), 4) for v in a[k]] for k in VIDEO_MEASURES},
                         "peer": {k: [None if np.isnan(v) else round(float(v), 4) for v in b[k]] for k in VIDEO_MEASURES}}
     return result
+
+
+# ----------------------------------------------------------------------------- synthetic validation
+def evaluate_synthetic(val_dir: Path, model_path: Path | None = None, max_yaw: float = 45.0) -> dict:
+    """Score the model on held-out rendered crops (render_dataset.py's val split) through onnxruntime.
+
+    NME divides by the outer-eye-corner distance, which goes to 0 at profile views, so it is given
+    for all faces and for |yaw| <= max_yaw (the range where 300-W style labels are meaningful).
+    The confidence is summarised on the positives and on the negatives (AUC of telling them apart).
+    """
+    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.tools.render_dataset import INFO_KEYS
+
+    shards = sorted(p for p in Path(val_dir).glob("shard_*.npz") if not p.name.endswith(".tmp.npz"))
+    if not shards:
+        raise FileNotFoundError(f"no shard_*.npz in {val_dir}")
+    data = {k: [] for k in ("images", "points", "conf", "info")}
+    for p in shards:
+        with np.load(p) as z:
+            for k in data:
+                data[k].append(z[k])
+    images, points, conf, info = (np.concatenate(data[k]) for k in ("images", "points", "conf", "info"))
+    model = LandmarkModel.load(model_path)
+    if model.info.input_size != images.shape[1] or model.info.channels != "gray":
+        raise ValueError(f"{val_dir} holds {images.shape[1]} px gray crops; the model wants "
+                         f"{model.info.input_size} px {model.info.channels}")
+    x = ((images.astype(np.float32) / 255.0 - model.info.mean) / model.info.std)[:, None]
+    pred, score_ = [], []
+    for i in range(0, len(x), 64):
+        p, c = model._session.run(["landmarks", "confidence"], {model._input: x[i:i + 64]})
+        pred.append(p)
+        score_.append(np.asarray(c).reshape(-1))
+    pred, score_ = np.concatenate(pred), np.concatenate(score_)
+    pos = conf > 0.5
+    errs = np.array([point_errors(a, b).mean() for a, b in zip(pred[pos], points[pos])])
+    yaw = np.abs(info[pos, INFO_KEYS.index("yaw")])
+    kind = info[pos, INFO_KEYS.index("kind")]
+    frontal = yaw <= max_yaw
+    neg = score_[~pos]
+    pairs = (score_[pos][:, None] > neg[None, :]).mean() + 0.5 * (score_[pos][:, None] == neg[None, :]).mean()
+
+    def summary(v: np.ndarray) -> dict:
+        return {"n": int(v.size), "nme_mean": float(v.mean()), "nme_median": float(np.median(v)),
+                "failure_rate": float((v > FAILURE_NME).mean()), "auc": auc(v)}
+
+    regions = {k: float(np.mean([point_errors(a, b)[list(idx)].mean() for a, b in
+                                 zip(pred[pos][frontal], points[pos][frontal])])) for k, idx in REGIONS.items()}
+    return {"all": summary(errs), f"yaw<={max_yaw:g}": summary(errs[frontal]),
+            "tracker_crops": summary(errs[frontal & (kind == 0)]), "detector_crops": summary(errs[frontal & (kind == 1)]),
+            f"regions_yaw<={max_yaw:g}": regions,
+            "confidence": {"positives_median": float(np.median(score_[pos])), "negatives_median": float(np.median(neg)) if neg.size else None,
+                           "positives_below_0.5": float((score_[pos] < 0.5).mean()),
+                           "negatives_above_0.5": float((neg >= 0.5).mean()) if neg.size else None,
+                           "auc_pos_vs_neg": float(pairs) if neg.size else None}}

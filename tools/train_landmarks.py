@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -214,7 +215,8 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
 
 def to_tensor(images: np.ndarray) -> torch.Tensor:
     x = torch.from_numpy(np.ascontiguousarray(images)).float().unsqueeze(1)
-    return (x / 255.0 - MEAN) / STD
+    # channels-last: oneDNN's (depthwise) convolutions run about 2x faster on CPU in this layout
+    return ((x / 255.0 - MEAN) / STD).contiguous(memory_format=torch.channels_last)
 
 
 @torch.no_grad()
@@ -284,6 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         positives = train["conf"] > 0.5
         net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0))
         state, step, elapsed, seen = None, 0, 0.0, 0
+    net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     if state is not None:
         opt.load_state_dict(state["optimizer"])
@@ -303,9 +306,16 @@ def main(argv: list[str] | None = None) -> int:
                          "shards": sorted(train_shards), "train_samples": len(train["images"]),
                          "metrics": metrics})
 
+    stop = []   # SIGTERM/SIGINT: checkpoint and leave, to resume later
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.append(True))
     net.train()
     while True:
         elapsed = elapsed0 + time.perf_counter() - t_start
+        if stop:
+            checkpoint()
+            print(f"stopped: saved {ckpt_path} at step {step}, {elapsed / 60:.1f} min", flush=True)
+            return 0
         if (cfg["max_steps"] and step >= cfg["max_steps"]) or (not cfg["max_steps"] and elapsed >= budget_s):
             break
         frac = min(elapsed / budget_s, 1.0)
