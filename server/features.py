@@ -62,11 +62,11 @@ FEATURE_NAMES = OPENVHEAD_NAMES + ("earLeft", "earRight", "browRaiseLeft", "brow
 EVENT_NAMES = ("blink", "wink_left", "wink_right")
 
 # Raw measures (face-levelled, in outer-eye-corner distances) the 0..1 values are computed from.
-MEASURES = ("earL", "earR", "gap", "width", "liftL", "liftR", "halfL", "halfR",
+MEASURES = ("openL", "openR", "gap", "width", "liftL", "liftR", "halfL", "halfR",
             "browInnerL", "browInnerR", "browOuterL", "browOuterR", "browL", "browR")
 # Where the neutral face sits in the recent distribution of each measure: eyes are open most of the
 # time (blinks are ~5% of frames), so a high percentile; the mouth is closed most of the time.
-NEUTRAL_PERCENTILE = {"earL": 70, "earR": 70, "gap": 20}
+NEUTRAL_PERCENTILE = {"openL": 70, "openR": 70, "gap": 20}
 
 
 def raw_measures(points68: np.ndarray) -> dict[str, float]:
@@ -83,7 +83,11 @@ def raw_measures(points68: np.ndarray) -> dict[str, float]:
     eye_y_r = lv[36:42, 1].mean()
     eye_y_l = lv[42:48, 1].mean()
     return {
-        "earL": eye_aspect_ratio(p, LEFT_EYE), "earR": eye_aspect_ratio(p, RIGHT_EYE),
+        # Eye opening: the mean lid gap over the eye-corner distance. Not the EAR's own eye width: when
+        # the head turns, the far eye narrows much more than the near one (on the synthetic face at 22 deg
+        # of yaw the two EARs differ by 60%, these openings by 4%).
+        "openL": (float(np.hypot(*(lv[43] - lv[47]))) + float(np.hypot(*(lv[44] - lv[46])))) / 2.0,
+        "openR": (float(np.hypot(*(lv[37] - lv[41]))) + float(np.hypot(*(lv[38] - lv[40])))) / 2.0,
         "gap": float(np.hypot(*(lv[62] - lv[66]))),        # inner lip opening
         "width": float(np.hypot(*(lv[54] - lv[48]))),      # mouth corner to corner
         "liftL": float(lv[54, 1] - mouth_y), "liftR": float(lv[48, 1] - mouth_y),
@@ -98,8 +102,8 @@ def raw_measures(points68: np.ndarray) -> dict[str, float]:
 class FeatureOptions:
     # Ranges: the change from neutral (in eye-corner distances, or as a fraction for eye ratios) that
     # maps to 1.0. Rough population figures; the neutral point, not these, is what calibration fixes.
-    closed_ear_fraction: float = 0.3     # a closed eye's EAR as a fraction of its neutral EAR
-    wide_ear_fraction: float = 0.35      # EAR increase (fraction of neutral) for eyeWide = 1
+    closed_fraction: float = 0.3         # a closed eye's opening as a fraction of its neutral opening
+    wide_fraction: float = 0.35          # opening increase (fraction of neutral) for eyeWide = 1
     jaw_open_range: float = 0.5          # inner-lip gap at jawOpen = 1
     smile_lift_range: float = 0.08       # corner lift at full smile
     smile_width_range: float = 0.10      # half-width increase at full smile
@@ -200,18 +204,18 @@ class FeatureExtractor:
                 self._since_refresh = 0
         neutral = self._neutral if self._neutral is not None else vec
         values = openvhead_measures(points68)
-        values.update(self._expression(raw, dict(zip(MEASURES, neutral))))
+        values.update(self._expression(raw, dict(zip(MEASURES, neutral)), points68))
         return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"]))
 
-    def _expression(self, m: dict[str, float], n: dict[str, float]) -> dict[str, float]:
+    def _expression(self, m: dict[str, float], n: dict[str, float], points68: np.ndarray) -> dict[str, float]:
         o = self.options
-        out = {"earLeft": m["earL"], "earRight": m["earR"],
+        out = {"earLeft": eye_aspect_ratio(points68, LEFT_EYE), "earRight": eye_aspect_ratio(points68, RIGHT_EYE),
                "browRaiseLeft": m["browL"] - n["browL"], "browRaiseRight": m["browR"] - n["browR"]}
         for side in ("Left", "Right"):
             s = side[0]
-            ear, ear0 = m[f"ear{s}"], max(n[f"ear{s}"], 1e-6)
-            out[f"eyeBlink{side}"] = _clip01((ear0 - ear) / (ear0 * (1.0 - o.closed_ear_fraction)))
-            out[f"eyeWide{side}"] = _clip01((ear - ear0) / (ear0 * o.wide_ear_fraction))
+            eye, eye0 = m[f"open{s}"], max(n[f"open{s}"], 1e-6)
+            out[f"eyeBlink{side}"] = _clip01((eye0 - eye) / (eye0 * (1.0 - o.closed_fraction)))
+            out[f"eyeWide{side}"] = _clip01((eye - eye0) / (eye0 * o.wide_fraction))
             lift = (m[f"lift{s}"] - n[f"lift{s}"]) / o.smile_lift_range
             widen = (m[f"half{s}"] - n[f"half{s}"]) / o.smile_width_range
             out[f"mouthSmile{side}"] = _clip01(0.6 * lift + 0.4 * widen)

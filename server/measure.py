@@ -105,7 +105,7 @@ def cmd_pipeline(args) -> None:
     pinned = _one_core()
     clip = Path(args.clip) if args.clip else SHARED_VIDEOS / "d18.mp4"
     frames = list(_frames(clip, (640, 480)))
-    pipeline = Pipeline(PipelineOptions(threads=1))
+    pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
     rows = []
     for rep in range(args.repeat):
         for i, image in enumerate(frames):
@@ -155,7 +155,7 @@ def cmd_clips(args) -> None:
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
-        pipeline = Pipeline(PipelineOptions(threads=1))
+        pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
         report = clip_report(pipeline, _frames(path))
         print(json.dumps({"clip": name, **report}))
 
@@ -173,16 +173,26 @@ def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return r_ray.T @ rotation
 
 
-def synthetic_report(pipeline, face, frames: int) -> dict:
-    """Landmark error (px and NME), pose error (deg) and blink/wink detection against the truth."""
+# The renderer names eyes by image side (its "left" is points 36-41); our events follow ARKit, which
+# names them by the face's own side (wink_left = points 42-47).
+TRUTH_EVENT_NAMES = {"blink": "blink", "wink_left": "wink_right", "wink_right": "wink_left"}
+
+
+def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) -> dict:
+    """Landmark error (px and NME), pose error (deg) and blink/wink detection against the truth.
+    ``truth_points``: feed the true landmarks to filter/pose/features instead of the model's (the floor
+    of everything after the landmarks)."""
     import cv2
     from facemocap.server.pose import euler_from_rotation, rotation_error_deg, rotation_from_euler
     nme, px, rot_err, ypr_err, faces = [], [], [], [], 0
     events_true, events_found = [], []
     for i in range(frames):
         image, truth = face.frame(i)
-        f = pipeline.process(image, int(i * 1e9 / face.fps), None)
         gt = np.asarray(truth["landmarks"], np.float64)
+        if truth_points:
+            f = _process_points(pipeline, gt, image.shape[1::-1], int(i * 1e9 / face.fps))
+        else:
+            f = pipeline.process(image, int(i * 1e9 / face.fps), None)
         iod = np.linalg.norm(gt[45] - gt[36])
         if f.face and f.landmarks is not None:
             faces += 1
@@ -197,7 +207,7 @@ def synthetic_report(pipeline, face, frames: int) -> dict:
             ypr_err.append(np.abs(np.array(euler_from_rotation(r_est)) - [truth["yaw"], truth["pitch"], truth["roll"]]))
         for name in ("blink", "wink_left", "wink_right"):
             if truth.get(name):
-                events_true.append((name, i))
+                events_true.append((TRUTH_EVENT_NAMES[name], i))
         events_found += [(e, i) for e in f.events]
     # Truth episodes: runs of frames flagged blink / wink_*; a found event matches an episode of the
     # same kind if it fires within the episode or 3 frames around it.
@@ -231,14 +241,25 @@ def synthetic_report(pipeline, face, frames: int) -> dict:
     }
 
 
+def _process_points(pipeline, points: np.ndarray, size, t_ns: int):
+    """The pipeline's stages after the landmarks, on given points (a Frame like ``process`` makes)."""
+    from facemocap.protocol.frame import Frame
+    smooth = pipeline.filter(points, t_ns / 1e9)
+    feats = pipeline.features.update(points, t_ns / 1e9)
+    return Frame(frame_id=0, t_capture_ns=t_ns, face=True, landmarks=smooth.astype(np.float32),
+                 pose=pipeline.pose.estimate(smooth, tuple(size)), features=feats.values, events=feats.events)
+
+
 def cmd_synthetic(args) -> None:
     from facemocap.server.pipeline import Pipeline, PipelineOptions
     from facemocap.synth import SyntheticFace
     face = SyntheticFace(width=640, height=480, fps=30, seed=args.seed)
     frames = args.loops * face.frames
     for name in args.filters.split(","):
-        pipeline = Pipeline(PipelineOptions(threads=1, filter=name))
-        print(json.dumps({"filter": name, "seed": args.seed, **synthetic_report(pipeline, face, frames)}))
+        pipeline = Pipeline(PipelineOptions(threads=1, filter=name, model_path=args.model))
+        report = synthetic_report(pipeline, face, frames, truth_points=args.truth_points)
+        print(json.dumps({"filter": name, "seed": args.seed, "points": "truth" if args.truth_points else "model",
+                          **report}))
 
 
 # --- entry -----------------------------------------------------------------------------------------
@@ -246,6 +267,7 @@ def cmd_synthetic(args) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m facemocap.server.measure", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", help="ONNX landmark model (default: the packaged one)")
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("filters")
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise, px per coordinate")
@@ -260,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--loops", type=int, default=1)
     p.add_argument("--filters", default="one_euro,kalman,none")
+    p.add_argument("--truth-points", action="store_true", help="true landmarks instead of the model's")
     p.set_defaults(func=cmd_synthetic)
     args = parser.parse_args(argv)
     args.func(args)
