@@ -369,8 +369,9 @@ class FrameServer:
             self._loop = loop
             try:
                 self._server = loop.run_until_complete(loop.create_server(
+                    # reuse_address: asyncio's default (on for POSIX; on Windows SO_REUSEADDR would let others steal the port)
                     lambda: _ServerConnection(self), self.options.host, self.options.port,
-                    reuse_address=True, backlog=self.options.max_connections))
+                    backlog=self.options.max_connections))
                 self.port = self._server.sockets[0].getsockname()[1]
                 self._janitor = loop.create_task(self._sweep_idle())
             except BaseException as e:  # bind failure: reported to start()'s caller
