@@ -191,6 +191,10 @@ def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) ->
     return summary
 
 
+def test_bench_fanout_1_subscriber_60fps(benchmark):
+    _fanout(benchmark, 1, processes=1)      # the floor: one hop, nobody ahead in the fan-out
+
+
 def test_bench_fanout_16_subscribers_60fps(benchmark):
     _fanout(benchmark, 16, processes=2)
 
