@@ -105,7 +105,7 @@ def cmd_pipeline(args) -> None:
     pinned = _one_core()
     clip = Path(args.clip) if args.clip else SHARED_VIDEOS / "d18.mp4"
     frames = list(_frames(clip, (640, 480)))
-    pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
+    pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model, clock=args.clock))
     rows = []
     for rep in range(args.repeat):
         for i, image in enumerate(frames):
@@ -113,7 +113,7 @@ def cmd_pipeline(args) -> None:
             if rep or i >= 10:
                 rows.append((f.timings_ms, f.face and f.timings_ms["detect"] == 0.0))
     tracked = [t for t, is_tracked in rows if is_tracked]
-    out = {"clip": clip.name, "frames": len(rows), "tracked_frames": len(tracked), "cpu": pinned,
+    out = {"clip": clip.name, "frames": len(rows), "tracked_frames": len(tracked), "cpu": pinned, "clock": args.clock,
            "model": None if pipeline.model is None else pipeline.model.info.describe()}
     for name in pipeline.stage_names:
         v = np.array([t[name] for t in tracked]) if tracked else np.zeros(1)
@@ -275,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("pipeline")
     p.add_argument("--clip", help="video (default ../shared/data/videos/d18.mp4), padded to 640x480")
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--clock", choices=["wall", "cpu"], default="wall",
+                   help="cpu: this thread's CPU time (use on a machine shared with other work)")
     p.set_defaults(func=cmd_pipeline)
     p = sub.add_parser("clips")
     p.set_defaults(func=cmd_clips)

@@ -83,6 +83,9 @@ class PipelineOptions:
     acquire_threshold: float = 0.5         # ... and a fresh detection below this is not a face
     refine_on_acquire: bool = True         # after a detection, re-crop once from the first points
     min_inside: float = 0.5                # the face box must be at least this much inside the image
+    # Stage timings: wall clock (what a frame costs live); "cpu" = this thread's CPU time, for
+    # benchmarks on a machine shared with other work (onnxruntime with 1 thread runs on this thread).
+    clock: str = "wall"
 
 
 class Pipeline:
@@ -108,6 +111,7 @@ class Pipeline:
         self._frame_id = 0
         self._pending: list = []                   # changes from other threads, applied between frames
         self._lock = threading.Lock()
+        self._clock = time.thread_time_ns if self.options.clock == "cpu" else time.perf_counter_ns
         self.counters = {"frames": 0, "faces": 0, "detections": 0, "acquired": 0, "lost": 0, "errors": 0}
 
     # -- description --------------------------------------------------------------------------------
@@ -186,7 +190,7 @@ class Pipeline:
             pending, self._pending = self._pending, []
         for change in pending:
             change()
-        t_start = time.perf_counter_ns()
+        t_start = self._clock()
         h, w = image.shape[:2]
         frame = Frame(frame_id=self._frame_id, t_capture_ns=int(t_capture_ns), image_size=(int(w), int(h)),
                       ground_truth=ground_truth)
@@ -205,7 +209,7 @@ class Pipeline:
             frame.face, frame.landmarks, frame.pose, frame.features, frame.events = False, None, None, {}, []
             frame.box = frame.face_confidence = frame.confidence = None
             del e
-        timings["total"] = (time.perf_counter_ns() - t_start) / 1e6
+        timings["total"] = (self._clock() - t_start) / 1e6
         frame.timings_ms = timings
         frame.t_processed_ns = time.monotonic_ns()
         if frame.face:
@@ -221,9 +225,9 @@ class Pipeline:
         self.features.reset()
 
     def _detect(self, image: np.ndarray, timings: dict):
-        t = time.perf_counter_ns()
+        t = self._clock()
         found = self.detector.detect(image)
-        timings["detect"] += (time.perf_counter_ns() - t) / 1e6
+        timings["detect"] += (self._clock() - t) / 1e6
         self.counters["detections"] += 1
         return found[0] if found else None
 
@@ -244,22 +248,22 @@ class Pipeline:
         h, w = image.shape[:2]
         scale = model.info.crop_scale
         result = None
-        t = time.perf_counter_ns()
+        t = self._clock()
         if self._track is not None:
             result = model.predict(image, *crop_for_points(self._track, scale))
             if result.face_confidence < o.track_threshold or not self._inside(result.points, w, h):
                 result = None
                 self._lose()
-        timings["landmarks"] += (time.perf_counter_ns() - t) / 1e6
+        timings["landmarks"] += (self._clock() - t) / 1e6
         if result is None:
             found = self._detect(image, timings)
             if found is None:
                 return
-            t = time.perf_counter_ns()
+            t = self._clock()
             result = model.predict(image, *crop_for_box(found.box, scale))
             if o.refine_on_acquire and result.face_confidence >= o.acquire_threshold:
                 result = model.predict(image, *crop_for_points(result.points, scale))
-            timings["landmarks"] += (time.perf_counter_ns() - t) / 1e6
+            timings["landmarks"] += (self._clock() - t) / 1e6
             if result.face_confidence < o.acquire_threshold or not self._inside(result.points, w, h):
                 return
             self.counters["acquired"] += 1
@@ -267,20 +271,20 @@ class Pipeline:
         self._track = raw
         t_s = frame.t_capture_ns / 1e9
 
-        t = time.perf_counter_ns()
+        t = self._clock()
         smooth = self.filter(raw, t_s)
-        timings["filter"] = (time.perf_counter_ns() - t) / 1e6
+        timings["filter"] = (self._clock() - t) / 1e6
 
-        t = time.perf_counter_ns()
+        t = self._clock()
         try:
             frame.pose = self.pose.estimate(smooth, (w, h))
         except (ValueError, cv2.error):
             frame.pose = None                        # degenerate points: no pose this frame
-        timings["pose"] = (time.perf_counter_ns() - t) / 1e6
+        timings["pose"] = (self._clock() - t) / 1e6
 
-        t = time.perf_counter_ns()
+        t = self._clock()
         feats = self.features.update(raw, t_s)       # raw points: the filter's lag would blunt blinks
-        timings["features"] = (time.perf_counter_ns() - t) / 1e6
+        timings["features"] = (self._clock() - t) / 1e6
 
         frame.face = True
         frame.landmarks = smooth.astype(np.float32)
