@@ -48,3 +48,12 @@ def test_detect_mode_runs_the_detector(small_set, placeholder, capsys, tmp_path)
     assert out["faces"] == 4 and out["box_mode"] == "detect"
     assert set(out["regions"]) == {"jaw", "brows", "nose", "eyes", "mouth"}
     assert plot.stat().st_size > 0
+
+
+def test_eval_video_compares_with_the_peer(shared_data, placeholder, capsys):
+    videos = shared_data / "videos"
+    assert main(["eval-video", str(videos / "d3.mp4"), "--reference", str(videos / "dlib-reference" / "d3.jsonl"),
+                 "--model", str(placeholder), "--max-frames", "6", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["frames"] == 6 and out["peer_found"] == 6
+    assert set(out["measures"]) == {"leftEyeWid", "rightEyeWid", "mouthWid", "mouthLen"}

@@ -34,7 +34,7 @@ def _eval_video(args) -> int:
     from facemocap.tools.evaluate import compare_video
 
     try:
-        result = compare_video(Path(args.video), Path(args.reference), args.model)
+        result = compare_video(Path(args.video), Path(args.reference), args.model, args.max_frames)
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval-video: {e}", file=sys.stderr)
         return 2
@@ -87,6 +87,7 @@ def register(sub) -> None:
     v.add_argument("video")
     v.add_argument("--reference", required=True, help="peer landmarks, e.g. ../shared/data/videos/dlib-reference/d3.jsonl")
     v.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
+    v.add_argument("--max-frames", type=int, default=10_000, help="stop after this many frames")
     v.add_argument("--json", action="store_true", help="print the result as JSON")
     v.add_argument("--series", action="store_true", help="with --json: include the per-frame series")
     v.set_defaults(func=_eval_video)

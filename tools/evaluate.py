@@ -258,9 +258,12 @@ def evaluate_synthetic(val_dir: Path, model_path: Path | None = None, max_yaw: f
         raise ValueError(f"{val_dir} holds {images.shape[1]} px gray crops; the model wants "
                          f"{model.info.input_size} px {model.info.channels}")
     x = ((images.astype(np.float32) / 255.0 - model.info.mean) / model.info.std)[:, None]
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(model.info.path, providers=["CPUExecutionProvider"])
     pred, score_ = [], []
     for i in range(0, len(x), 64):
-        p, c = model._session.run(["landmarks", "confidence"], {model._input: x[i:i + 64]})
+        p, c = session.run(["landmarks", "confidence"], {"image": x[i:i + 64]})
         pred.append(p)
         score_.append(np.asarray(c).reshape(-1))
     pred, score_ = np.concatenate(pred), np.concatenate(score_)
