@@ -122,13 +122,23 @@ def cmd_pipeline(args) -> None:
 
 
 def clip_report(pipeline, frames) -> dict:
-    faces, acquired_at, lost_at = [], [], []
+    """Face-present rate, acquisitions, no-face runs, and for each scene cut (a frame whose mean
+    absolute difference from the previous one exceeds 22 grey levels; the clips' median is 5) the frames until a face is
+    tracked again (0 = the cut frame itself already has one)."""
+    import cv2
+    faces, acquired_at, lost_at, cuts = [], [], [], []
     was = False
+    previous = None
     for i, image in enumerate(frames):
+        gray = cv2.cvtColor(cv2.resize(image, (160, 90)), cv2.COLOR_BGR2GRAY).astype(np.float32)
+        if previous is not None and float(np.mean(np.abs(gray - previous))) > 22.0:
+            cuts.append(i)
+        previous = gray
+        acquired = pipeline.counters["acquired"]
         f = pipeline.process(image, int(i * 1e9 / 30))
-        faces.append(bool(f.face))
-        if f.face and not was:
+        if pipeline.counters["acquired"] > acquired:
             acquired_at.append(i)
+        faces.append(bool(f.face))
         if was and not f.face:
             lost_at.append(i)
         was = f.face
@@ -142,7 +152,14 @@ def clip_report(pipeline, frames) -> dict:
             if run and i - run > 0:
                 gaps.append(run)
             run = 0
+    reacquire, redetect = [], []
+    for c in cuts:
+        later = [j for j in range(c, len(faces)) if faces[j]]
+        reacquire.append(later[0] - c if later else None)
+        fresh = [j for j in acquired_at if j >= c]
+        redetect.append(fresh[0] - c if fresh else None)   # frames until a new detection took over
     return {"frames": len(faces), "face_rate": round(float(faces_arr.mean()), 4),
+            "cuts": cuts, "frames_to_face_after_cut": reacquire, "frames_to_new_acquisition_after_cut": redetect,
             "acquisitions": pipeline.counters["acquired"], "detections": pipeline.counters["detections"],
             "lost": pipeline.counters["lost"], "no_face_runs": gaps}
 
