@@ -506,7 +506,8 @@ def evaluate_goals(report: dict) -> list[dict]:
          ratio is not None and ratio >= 0.99)
     stalled = next((c for c in report["configurations"] if c["scenario"] == "stalled"), None)
     change = stalled.get("e2e_p99_vs_steady") if stalled else None
-    goal("a stalled subscriber moves the others' p99 by < 10%", change, change is not None and change < 0.10)
+    goal("a stalled subscriber moves the others' p99 by < 10% (either way)", change,
+         change is not None and abs(change) < 0.10)
     rss = [c["daemon"]["rss_mb"] for c in report["configurations"] if c["daemon"]["rss_mb"] is not None]
     goal("daemon RSS <= 250 MB", max(rss) if rss else None, rss and max(rss) <= 250)
     soak = [c for c in report["configurations"] if c["duration_s"] >= 600 and c["daemon"]["rss_start_mb"]]
@@ -649,6 +650,55 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+def format_markdown(report: dict) -> str:
+    """The report's figures as Markdown tables (what docs/benchmarks.md publishes)."""
+    m = report["machine"]
+    out = [f"Run {report['date']}, facemocap {report['facemocap']} commit {report.get('commit') or '?'}, "
+           f"{m.get('cpu_count')} cores ({m.get('cpu_model', m.get('processor'))}), load average at start "
+           f"{m.get('load_average')}, source {report['source']} at {_f(report.get('requested_fps'), '{:g}')} fps"
+           f"{'' if report['paced'] else ' (not paced)'}."]
+    info = report.get("daemon_info") or {}
+    model = info.get("model") or {}
+    out.append(f"Daemon model: {model.get('path')} (version {model.get('version')}"
+               f"{', PLACEHOLDER' if model.get('placeholder') else ''}){'; DEGRADED: ' + info['degraded'] if info.get('degraded') else ''}.")
+    settle = report.get("settle")
+    if settle:
+        out.append(f"Settle: reached {settle.get('reached')} after {settle.get('waited_s')} s ({_f(settle.get('fps'), '{:.1f}')} fps).")
+    peers = report.get("peers")
+    if peers and "results" in peers:
+        out += ["", f"Processing only, one pinned core, `{Path(peers['video']).name}` letterboxed to "
+                f"{peers['size'][0]}×{peers['size'][1]}:", "",
+                "| pipeline | p50 ms | p90 ms | p99 ms | faces | facemocap is |", "|---|---|---|---|---|---|"]
+        for name, r in peers["results"].items():
+            if r.get("available"):
+                ratio = r.get("ratio_vs_facemocap")
+                out.append(f"| {name} ({r['version']}) | {r['ms']['p50']:.2f} | {r['ms']['p90']:.2f} | "
+                           f"{r['ms']['p99']:.2f} | {r['face_frames']}/{r['frames']} | "
+                           f"{f'{ratio:.2f}× faster' if ratio else '—'} |")
+            else:
+                out.append(f"| {name} | not measured: {r['reason']} | | | | |")
+        stages = peers["results"].get("facemocap", {}).get("stages_ms_p50")
+        if stages:
+            out += ["", "facemocap stage medians (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items())]
+    out += ["", "| scenario | subs | policy | e2e p50 | p90 | p99 | max | transport p50 | p99 | fps / source | "
+            "drops (max/sub) | daemon CPU% | RSS MB | bench CPU% | load | p99 vs steady |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in report["configurations"]:
+        e, t, d = c["e2e_ms"], c["transport_ms"], c["drops"]
+        out.append(f"| {c['scenario']} | {c['subscribers']} | {c['policy']} | {_f(e['p50'])} | {_f(e['p90'])} | "
+                   f"{_f(e['p99'])} | {_f(e['max'])} | {_f(t['p50'])} | {_f(t['p99'])} | "
+                   f"{_f(c['fps'], '{:.1f}')} / {_f(c['source_fps'], '{:g}')} | {d['total']} "
+                   f"({max(d['per_subscriber'], default=0)}) | {_f(c['daemon']['cpu_percent'], '{:.0f}')} | "
+                   f"{_f(c['daemon']['rss_mb'], '{:.0f}')} | {_f(c.get('subscribers_cpu_percent'), '{:.0f}')} | "
+                   f"{(c.get('load_average') or ['-'])[0]} | {_f(c.get('e2e_p99_vs_steady'), '{:+.0%}')} |")
+    if report.get("goals"):
+        out += ["", "| goal | measured | verdict |", "|---|---|---|"]
+        for g in report["goals"]:
+            verdict = {True: "met", False: "**not met**", None: "not measured"}[g["met"]]
+            out.append(f"| {g['goal']} | {_f(g['measured'], '{:.3g}')} | {verdict} |")
+    return "\n".join(out) + "\n"
+
+
 # --- CLI ------------------------------------------------------------------------------------------
 
 def _int_list(s: str) -> list[int]:
@@ -695,6 +745,9 @@ def _cmd_bench(a: argparse.Namespace) -> int:
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1))
         print(f"wrote {a.json}")
+    if a.markdown:
+        Path(a.markdown).write_text(format_markdown(report))
+        print(f"wrote {a.markdown}")
     return 0
 
 
@@ -725,4 +778,5 @@ def register(sub) -> None:
     p.add_argument("--peers-python", help="python of the peers' venv (default: .venv-peers)")
     p.add_argument("--peers-model", help="our landmark model for --peers (default: the packaged one)")
     p.add_argument("--json", metavar="FILE", help="write every figure and the machine's description")
+    p.add_argument("--markdown", metavar="FILE", help="write the figures as Markdown tables")
     p.set_defaults(func=_cmd_bench)

@@ -110,7 +110,7 @@ def test_comparison_with_steady_and_table():
               "source": "synthetic", "paced": True, "machine": bench.machine_description(),
               "configurations": configs,
               "peers": {"video": "clip.mp4", "size": [640, 480], "results": {
-                  "facemocap": {"available": True, "ms": {"p50": 2.0, "p99": 3.0}, "frames": 10,
+                  "facemocap": {"available": True, "ms": {"p50": 2.0, "p90": 2.5, "p99": 3.0}, "frames": 10,
                                 "face_frames": 10, "version": "0.1.0", "pinned": "cpu 1"},
                   "dlib-seed": {"available": False, "reason": "not installed: No module named 'dlib'"}}}}
     table = bench.format_table(report)
@@ -118,6 +118,10 @@ def test_comparison_with_steady_and_table():
     assert "dlib-seed" in table and "not installed" in table
     assert "landmarks 1.20/1.90" in table
     json.dumps(report)    # the --json file is plain JSON
+    report["requested_fps"], report["goals"] = 60.0, bench.evaluate_goals(report)
+    md = bench.format_markdown(report)
+    assert "| stalled | 16 | latest |" in md and "| +5% |" in md and "not measured: not installed" in md
+    assert "| a stalled subscriber moves the others' p99 by < 10% (either way) | 0.05 | met |" in md
 
 
 def test_cli_arguments_are_validated():
@@ -178,6 +182,9 @@ def test_goals_are_judged_from_the_figures_and_unmeasured_ones_say_so():
     assert verdict["capture -> subscriber p99 <= 12 ms, 16 subscribers"] is True
     assert verdict["transport p99 <= 1 ms, 16 subscribers"] is False
     assert verdict["a stalled subscriber moves the others' p99 by < 10%"] is True     # +4.5%
+    configs[1]["e2e_p99_vs_steady"] = -0.37       # "better" by 37%: noise, not a pass
+    assert {g["goal"].split(" (")[0]: g["met"] for g in bench.evaluate_goals(report)}[
+        "a stalled subscriber moves the others' p99 by < 10%"] is False
     assert verdict["128 subscribers without capture-rate loss"] is None               # not run
     assert verdict["RSS flat over a 10-minute soak"] is None
     # a placeholder model's speed is not our speed
