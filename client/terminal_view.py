@@ -114,6 +114,8 @@ def render_dashboard(stats: StreamStats, title: str = "facemocap", now_s: float 
         if f.pose is not None:
             yaw, pitch, roll = f.pose.euler_deg
             pose.append(f"   yaw {yaw:+6.1f}°  pitch {pitch:+6.1f}°  roll {roll:+6.1f}°")
+        elif f.landmarks is None:
+            pose.append("   box only: no landmarks (is the landmark model missing?)", style="yellow")
     pose.append("    ")
     lit = set(stats.lit_events(now_s))
     shown = list(STANDARD_EVENTS) + sorted(set(stats.event_seen) - set(STANDARD_EVENTS))

@@ -175,3 +175,9 @@ def test_bars_fit_the_terminal_width_without_cutting_values():
     wide, narrow = screen(render_dashboard(s), width=200), screen(render_dashboard(s), width=60)
     assert re.search(r"Eyes\s+Brows\s+Mouth\s+Other", wide)            # side by side
     assert not re.search(r"Eyes\s+Brows", narrow)                      # wrapped below
+
+
+def test_a_face_without_landmarks_says_so():
+    s = StreamStats(state="connected")
+    s.update(Frame(frame_id=1, t_capture_ns=0, face=True, box=(0.0, 0.0, 10.0, 10.0)))
+    assert "box only: no landmarks" in screen(render_dashboard(s))
