@@ -113,7 +113,11 @@ def test_comparison_with_steady_and_table():
                   "facemocap": {"available": True, "ms": {"p50": 2.0, "p90": 2.5, "p99": 3.0}, "frames": 10,
                                 "face_frames": 10, "version": "0.1.0", "pinned": "cpu 1"},
                   "dlib-seed": {"available": False, "reason": "not installed: No module named 'dlib'"}}}}
+    report["settle"] = {"reached": False, "waited_s": 180.0, "fps": 31.0}
+    report["daemon_info"] = {"degraded": "landmark model unavailable"}
     table = bench.format_table(report)
+    assert "had not reached its source rate after 180 s (31.0 fps)" in table
+    assert "DEGRADED: landmark model unavailable" in table
     assert "stalled" in table and "+5%" in table and "+25%" in table
     assert "dlib-seed" in table and "not installed" in table
     assert "landmarks 1.20/1.90" in table
