@@ -45,6 +45,8 @@ def face_points(cx: float, cy: float, s: float) -> np.ndarray:
 
 
 LANDMARKS = face_points(320, 220, 110)
+BOX = (180.0, 60.0, 460.0, 400.0)
+BOX_RGB = (200, 200, 200)
 
 
 def preview_jpeg() -> bytes:
@@ -59,7 +61,7 @@ def make_frame(i: int, yaw: float = 35.0, preview: bytes | None = None) -> Frame
     rvec, _ = cv2.Rodrigues(rotation_from_euler(yaw, 0.0, 0.0))
     rvec = rvec.reshape(3)
     f = Frame(frame_id=i, t_capture_ns=time.monotonic_ns() - 3_000_000, face=True, image_size=(640, 480),
-              landmarks=LANDMARKS, confidence=np.ones(68, np.float32),
+              box=BOX, landmarks=LANDMARKS, confidence=np.ones(68, np.float32),
               pose=Pose(rvec, quaternion_from_rvec(rvec), (yaw, 0.0, 0.0), np.array([0, 0, 600.0]), 0.3),
               features={"jawOpen": 1.0, "eyeBlinkLeft": 0.5, "eyeBlinkRight": 0.5, "browInnerUp": 0.2,
                         "mouthSmileLeft": 0.0},
@@ -186,6 +188,10 @@ def test_chromium_draws_preview_landmarks_gizmo_and_bars_from_a_live_feed(view, 
         hits += bool(gold[py - 2:py + 3, px - 2:px + 3].any())
     assert hits >= 64, f"only {hits}/68 landmarks drawn at their place"
     assert not gold[y0:, x1 + 2:].any()   # and not beside it (the header's lit BLINK is gold too)
+    # the face box: its top edge is a light grey line across the box's width
+    top = int(round(y0 + BOX[1] * scale))
+    edge = mask(img[top - 1:top + 2, int(x0 + BOX[0] * scale) + 5:int(x0 + BOX[2] * scale) - 5], BOX_RGB, 40)
+    assert edge.any(axis=0).mean() > 0.9, "the face box is not drawn"
     # 3. the gizmo follows the pose: yaw +35 turns the face axis (blue) to the right of the
     #    vertical head axis (green)
     side = img[:, x1:]
