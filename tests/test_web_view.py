@@ -204,3 +204,13 @@ def test_chromium_draws_preview_landmarks_gizmo_and_bars_from_a_live_feed(view, 
     assert bars.sum(axis=1).max() > 100, "no full feature bar"
     # 5. the blink light in the header is lit (a blink every 10 frames)
     assert mask(img[: y0], LIGHT_RGB, 30).sum() > 100
+
+
+def test_a_busy_web_port_is_a_clear_error(capsys):
+    import socket
+    from facemocap.client.web_view import run
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        assert run("127.0.0.1", 1, web_port=s.getsockname()[1]) == 1
+    assert "cannot listen on 127.0.0.1" in capsys.readouterr().err
