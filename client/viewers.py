@@ -201,6 +201,9 @@ def cmd_export(args) -> int:
     from facemocap.protocol.recording import RecordingError, RecordingTruncatedWarning, open_recording
 
     out_path = args.out or str(Path(args.recording).with_suffix(EXPORT_SUFFIX[args.format]))
+    if out_path != "-" and Path(out_path).resolve() == Path(args.recording).resolve():
+        print(f"facemocap export: {out_path} is the recording itself; pass --out", file=sys.stderr)
+        return 1
     try:
         rec = open_recording(args.recording)
     except (RecordingError, OSError) as e:
@@ -208,7 +211,11 @@ def cmd_export(args) -> int:
         return 1
     with rec, warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RecordingTruncatedWarning)
-        out = sys.stdout if out_path == "-" else open(out_path, "w", newline="", encoding="utf-8")
+        try:
+            out = sys.stdout if out_path == "-" else open(out_path, "w", newline="", encoding="utf-8")
+        except OSError as e:
+            print(f"facemocap export: cannot write {out_path}: {e}", file=sys.stderr)
+            return 1
         try:
             result = export(rec.header, rec, out, args.format)
         except RecordingError as e:

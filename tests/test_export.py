@@ -79,3 +79,13 @@ def test_a_file_that_is_not_a_recording_is_a_clear_error(tmp_path, capsys):
 def test_livelinkface_timecode_format():
     assert livelinkface_timecode(3600 * 7 + 60 * 44 + 57 + 2.944 / 60, 60) == "07:44:57:02.944"
     assert livelinkface_timecode(0.5, 30) == "00:00:00:15.000"
+
+
+def test_export_never_overwrites_the_recording(tmp_path, capsys):
+    take = tmp_path / "take.csv"           # a recording with an unlucky name
+    write_take(take, 2)
+    before = take.read_bytes()
+    assert main(["export", str(take), "--format", "csv"]) == 1
+    assert "is the recording itself" in capsys.readouterr().err and take.read_bytes() == before
+    assert main(["export", str(take), "--out", str(tmp_path / "no" / "dir.csv")]) == 1
+    assert "cannot write" in capsys.readouterr().err
