@@ -228,10 +228,10 @@ def cmd_process(args: argparse.Namespace) -> int:
     from facemocap.server.sources import SourceError, SourceOptions, VideoSource, parse_source
     spec = args.video
     options = SourceOptions(pace=False, loop=False)
-    source = VideoSource(spec, options) if Path(spec).is_file() else parse_source(spec, options)
     try:
+        source = VideoSource(spec, options) if Path(spec).is_file() else parse_source(spec, options)
         source.open()
-    except SourceError as e:
+    except (ValueError, SourceError) as e:     # not a source spec / not readable
         print(f"facemocap process: {e}", file=sys.stderr)
         return 1
     pipeline = Pipeline(_pipeline_options(_settings(args)))

@@ -1,6 +1,7 @@
 """Measurements behind the capture defaults (docs/capture.md). Not tests: numbers to report.
 
     python -m facemocap.server.measure filters            # jitter (still face) and lag (moving face)
+    python -m facemocap.server.measure detect             # cascade settings: real clips and renders
     python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
@@ -177,6 +178,69 @@ def cmd_clips(args) -> None:
         print(json.dumps({"clip": name, **report}))
 
 
+# --- detection settings ----------------------------------------------------------------------------
+
+def _renders(count: int, seed: int = 4):
+    """Near-frontal random renders (no occluders) with their tight landmark boxes."""
+    from dataclasses import replace
+
+    from facemocap.server.crop import box_of
+    from facemocap.synth import render, sample_face
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        fp = sample_face(rng)
+        if abs(fp.yaw) > 30 or abs(fp.pitch) > 20:
+            continue
+        fp = replace(fp, scene=replace(fp.scene, hand=False, bars=0, distractors=0))
+        img, pts, _ = render(fp, width=320, height=320, face_px=float(rng.uniform(90, 160)))
+        out.append((img, np.array(box_of(pts))))
+    return out
+
+
+def cmd_detect(args) -> None:
+    """Cascade settings: detection rate on the real clips (every 3rd frame) and on renders (a hit is a
+    box centred within half a face of the true one), the median cost, and the box->landmark mapping."""
+    from facemocap.server.detect import CascadeDetector, DetectorOptions
+    clips = {name: list(_frames(SHARED_VIDEOS / f"{name}.mp4"))[::3] for name in (*FRONTAL_CLIPS, "d13")
+             if (SHARED_VIDEOS / f"{name}.mp4").is_file()}
+    renders = _renders(args.renders)
+    for cascade in ("haarcascade_frontalface_default.xml", "haarcascade_frontalface_alt2.xml"):
+        for equalize in ("hist", "clahe", "none"):
+            for scale, neighbours in ((1.05, 3), (1.1, 3), (1.1, 4), (1.2, 3), (1.2, 5)):
+                det = CascadeDetector(DetectorOptions(cascade=cascade, equalize=equalize, scale_factor=scale,
+                                                      min_neighbors=neighbours))
+                cost, row = [], {}
+                for name, frames in clips.items():
+                    hits = 0
+                    for image in frames:
+                        t = time.perf_counter()
+                        hits += bool(det.detect(image))
+                        cost.append(time.perf_counter() - t)
+                    row[name] = round(hits / len(frames), 3)
+                hit = wrong = 0
+                mapping = []
+                for image, tb in renders:
+                    found = det.detect(image)
+                    if not found:
+                        continue
+                    x0, y0, x1, y1 = found[0].box
+                    bw = x1 - x0
+                    c, tc = np.array([(x0 + x1) / 2, (y0 + y1) / 2]), (tb[:2] + tb[2:]) / 2
+                    if np.linalg.norm(c - tc) < 0.5 * (tb[2] - tb[0]):
+                        hit += 1
+                        mapping.append([(tc[0] - c[0]) / bw, (tc[1] - c[1]) / bw, max(tb[2] - tb[0], tb[3] - tb[1]) / bw])
+                    else:
+                        wrong += 1
+                m = np.median(mapping, axis=0) if mapping else [np.nan] * 3
+                print(json.dumps({"cascade": cascade, "equalize": equalize, "scale": scale, "neighbours": neighbours,
+                                  "real_clips": row, "renders_hit": round(hit / len(renders), 3),
+                                  "renders_wrong": round(wrong / len(renders), 3),
+                                  "median_ms_real": round(1e3 * float(np.median(cost)), 2),
+                                  "box_to_landmarks": {"dx": round(float(m[0]), 3), "dy": round(float(m[1]), 3),
+                                                       "side": round(float(m[2]), 3)}}))
+
+
 # --- synthetic end to end --------------------------------------------------------------------------
 
 def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -289,6 +353,9 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("filters")
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise, px per coordinate")
     p.set_defaults(func=cmd_filters)
+    p = sub.add_parser("detect")
+    p.add_argument("--renders", type=int, default=70)
+    p.set_defaults(func=cmd_detect)
     p = sub.add_parser("pipeline")
     p.add_argument("--clip", help="video (default ../shared/data/videos/d18.mp4), padded to 640x480")
     p.add_argument("--repeat", type=int, default=3)
