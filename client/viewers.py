@@ -45,6 +45,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="recording to write, e.g. take.fmcap")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: refuse)")
     p.add_argument("--queue-size", type=int, default=None,
                    help="frames the daemon may hold for us before it ends the stream (daemon default)")
     p.set_defaults(func=cmd_record)
@@ -152,6 +153,9 @@ def cmd_record(args) -> int:
     from facemocap.protocol.status import RpcError, StatusCode
     from rich.console import Console
 
+    if Path(args.out).exists() and not args.overwrite:
+        print(f"facemocap record: {args.out} exists; pass --overwrite to replace it", file=sys.stderr)
+        return 1
     console = Console(stderr=True)
     # SIGTERM (a service manager, `kill`) closes the file cleanly like Ctrl-C does.
     previous = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
@@ -258,6 +262,8 @@ def render_video(video: str | Path, out: str | Path, *, sheet: str | Path | None
 
     from facemocap.client.overlay import OverlayOptions, contact_sheet, draw_overlay
 
+    if Path(out).resolve() == Path(video).resolve():
+        raise ValueError(f"--out {out!s} is the input video itself")
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise ValueError(f"cannot open video {video!s} (missing, or a format OpenCV cannot read)")

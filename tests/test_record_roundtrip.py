@@ -92,6 +92,14 @@ def test_record_cli_prints_a_summary(server, tmp_path, capsys):
     assert "recorded 25 frames" in err and "0 missing ids" in err and str(path) in err
 
 
+def test_record_cli_keeps_an_existing_take(server, tmp_path, capsys):
+    path = tmp_path / "take.fmcap"
+    path.write_bytes(b"yesterday's take")
+    assert main(["record", "--port", str(server.port), "--out", str(path), "--frames", "3"]) == 1
+    assert "--overwrite" in capsys.readouterr().err and path.read_bytes() == b"yesterday's take"
+    assert main(["record", "--port", str(server.port), "--out", str(path), "--frames", "3", "--overwrite"]) == 0
+
+
 def test_record_cli_reports_a_missing_daemon(tmp_path, capsys):
     import socket
     with socket.socket() as s:
