@@ -316,7 +316,7 @@ class RecordingSource(Source):
 
 class SyntheticSource(Source):
     """The animated synthetic face (``facemocap.synth.SyntheticFace``) with its ground truth per frame,
-    looping forever, paced at its fps (or as fast as possible)."""
+    looping forever, paced at its fps (or as fast as possible). ``prerender()`` renders the loop now."""
 
     kind = "synthetic"
 
@@ -336,10 +336,15 @@ class SyntheticSource(Source):
             raise SourceError(f"the synthetic face is not available: {e}") from None
         self._face = SyntheticFace(width=self.width, height=self.height, fps=self.fps, seed=self.options.seed,
                                    **self.face_options)
-        # Render the loop once up front so playback sustains the frame rate (a few seconds of CPU).
-        started = time.monotonic()
+        # Each frame of the loop is rendered on first use (0.1-0.3 s each), so the first pass plays
+        # slowly and shows life at once; from the second pass on, frames come from memory at full rate.
+        log.info("synthetic face: rendering its %d-frame loop during the first pass (slower until done)",
+                 self._face.frames)
+
+    def prerender(self) -> None:
+        if self._face is None:
+            self.open()
         self._face.prerender()
-        log.info("synthetic face: %d-frame loop rendered in %.1f s", self._face.frames, time.monotonic() - started)
 
     def read(self) -> Captured | None:
         if self._face is None:
