@@ -38,7 +38,7 @@ class SyntheticFace:
     BLINKS = (0.9, 3.3, 5.4)          # both eyes, seconds into the loop
     WINKS = ((2.1, "left"), (4.5, "right"))
 
-    VERSION = 1                       # bump when the renderer's output changes (invalidates disk caches)
+    VERSION = 2                       # bump when the renderer's output changes (invalidates disk caches)
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
                  loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
@@ -69,7 +69,7 @@ class SyntheticFace:
         bg_rng = np.random.default_rng([self.seed, 11])
         kind = str(bg_rng.choice(["gradient", "clutter", "noise"]))
         self.background = np.clip(backgrounds.make(kind, self.width, self.height, bg_rng) * 255 + 0.5, 0, 255).astype(np.uint8)
-        self._cache: dict[int, tuple[np.ndarray, tuple[int, int, int], dict]] = {}
+        self._cache: dict[int, tuple[np.ndarray, tuple[int, int, int, int], dict]] = {}
         cache_dir = cache_dir if cache_dir is not None else os.environ.get("FACEMOCAP_SYNTH_CACHE")
         self._cache_file = None
         if cache_dir:
@@ -119,19 +119,25 @@ class SyntheticFace:
 
     # -- frames ---------------------------------------------------------------------------------
     def _render(self, k: int):
+        """Render frame k into a window around the face that reaches down to the frame's bottom (so
+        the neck and shoulders are whole), at reduced resolution."""
         s = self.state(k)
         r = self.render_scale
-        side = int(np.ceil(2.4 * s["face_px"]))
+        fp = s["face_px"]
         cx, cy = s["center"]
-        x0, y0 = int(round(cx - side / 2)), int(round(cy - side / 2))
-        bg = _window(self.background, x0, y0, side)
-        small = max(16, int(round(side * r)))
-        scale = small / side
-        bg_small = cv2.resize(bg, (small, small), interpolation=cv2.INTER_AREA)
-        centre = ((cx - x0 + 0.5) * scale - 0.5, (cy - y0 + 0.5) * scale - 0.5)
-        img, pts, info = render(self.params(k), small, small, face_px=s["face_px"] * scale, center=centre,
+        ww = min(self.width, int(np.ceil(3.6 * fp)))
+        x0 = int(round(cx - ww / 2))
+        y0 = int(round(cy - 1.25 * fp))
+        wh = max(int(np.ceil(2.5 * fp)), self.height - y0)
+        bg = _window(self.background, x0, y0, ww, wh)
+        scale = r
+        sw, sh = max(16, int(round(ww * scale))), max(16, int(round(wh * scale)))
+        sx, sy = sw / ww, sh / wh
+        bg_small = cv2.resize(bg, (sw, sh), interpolation=cv2.INTER_AREA)
+        centre = ((cx - x0 + 0.5) * sx - 0.5, (cy - y0 + 0.5) * sy - 0.5)
+        img, pts, info = render(self.params(k), sw, sh, face_px=fp * sx, center=centre,
                                 rng=np.random.default_rng([self.seed, 3]), background=bg_small)
-        pts = (pts + 0.5) / scale - 0.5 + np.array([x0, y0], np.float32)
+        pts = (pts + 0.5) / np.array([sx, sy], np.float32) - 0.5 + np.array([x0, y0], np.float32)
         truth = {
             "frame": k, "t": s["t"], "landmarks": pts.astype(np.float32),
             "yaw": s["yaw"], "pitch": s["pitch"], "roll": s["roll"],
@@ -142,7 +148,7 @@ class SyntheticFace:
             "wink_right": bool(s["eye_open_right"] < 0.2 <= s["eye_open_left"]),
             "face_box": tuple(float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))),
         }
-        return img, (x0, y0, side), truth
+        return img, (x0, y0, ww, wh), truth
 
     def prerender(self, progress=None) -> None:
         """Render every frame of the loop now (otherwise each is rendered on first use)."""
@@ -185,32 +191,48 @@ class SyntheticFace:
             self._cache[k] = self._render(k)
             if self._cache_file is not None and len(self._cache) == self.frames:
                 self.save()                # the first full pass is kept for next time
-        small, (x0, y0, side), truth = self._cache[k]
+        small, (x0, y0, ww, wh), truth = self._cache[k]
         image = self.background.copy()
-        face = cv2.resize(small, (side, side), interpolation=cv2.INTER_LINEAR)
+        face = cv2.resize(small, (ww, wh), interpolation=cv2.INTER_LINEAR)
         _paste(image, face, x0, y0)
         truth = dict(truth, frame=int(i), t=int(i) / self.fps, landmarks=truth["landmarks"].copy())
         return image, truth
 
 
-def _window(img: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
-    """The side x side window of img at (x0, y0), edge pixels repeated where it leaves the image."""
-    h, w = img.shape[:2]
-    pad = np.pad(img, ((side, side), (side, side), (0, 0)), mode="edge")
-    return pad[y0 + side:y0 + 2 * side, x0 + side:x0 + 2 * side].copy()
+def _window(img: np.ndarray, x0: int, y0: int, ww: int, wh: int) -> np.ndarray:
+    """The ww x wh window of img at (x0, y0), edge pixels repeated where it leaves the image."""
+    p = max(ww, wh)
+    pad = np.pad(img, ((p, p), (p, p), (0, 0)), mode="edge")
+    return pad[y0 + p:y0 + p + wh, x0 + p:x0 + p + ww].copy()
 
 
-def _paste(dst: np.ndarray, src: np.ndarray, x0: int, y0: int) -> None:
-    """Paste src at (x0, y0), feathering its border into dst (the window's background is a
-    resampled copy of dst's, so the seam is only a change of sharpness)."""
+def _paste(dst: np.ndarray, src: np.ndarray, x0: int, y0: int, feather: int = 8) -> None:
+    """Paste src at (x0, y0), blending a `feather`-pixel strip along the edges that lie inside dst
+    (the window's background is a resampled copy of dst's, so the seam is only a change of
+    sharpness); the rest is a plain copy, so a frame costs little more than a memcpy."""
     h, w = dst.shape[:2]
-    side = src.shape[0]
-    xs0, ys0, xs1, ys1 = max(0, x0), max(0, y0), min(w, x0 + side), min(h, y0 + side)
+    sh, sw = src.shape[:2]
+    xs0, ys0, xs1, ys1 = max(0, x0), max(0, y0), min(w, x0 + sw), min(h, y0 + sh)
     if xs1 <= xs0 or ys1 <= ys0:
         return
-    ramp = np.clip(np.minimum(np.arange(side), np.arange(side)[::-1]) / max(2.0, side * 0.06), 0, 1).astype(np.float32)
-    a = np.minimum(ramp[:, None], ramp[None, :])[..., None]
-    a = a[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0]
-    s = src[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0].astype(np.float32)
-    d = dst[ys0:ys1, xs0:xs1].astype(np.float32)
-    dst[ys0:ys1, xs0:xs1] = (s * a + d * (1 - a) + 0.5).astype(np.uint8)
+    view = dst[ys0:ys1, xs0:xs1]
+    part = src[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0]
+    keep = view.copy() if feather > 0 else None
+    view[:] = part
+    if keep is None:
+        return
+    ramp = (np.arange(feather, dtype=np.float32) + 0.5) / feather      # 0 -> 1 going inwards
+    rows, cols = view.shape[:2]
+    k_r, k_c = min(feather, rows), min(feather, cols)
+    edges = []
+    if y0 > 0:
+        edges.append((np.s_[:k_r, :], ramp[:k_r, None, None]))
+    if y0 + sh < h:
+        edges.append((np.s_[rows - k_r:, :], ramp[:k_r][::-1, None, None]))
+    if x0 > 0:
+        edges.append((np.s_[:, :k_c], ramp[None, :k_c, None]))
+    if x0 + sw < w:
+        edges.append((np.s_[:, cols - k_c:], ramp[None, :k_c][:, ::-1, None]))
+    for sl, a in edges:
+        v, o = view[sl].astype(np.float32), keep[sl].astype(np.float32)
+        view[sl] = (v * a + o * (1 - a) + 0.5).astype(np.uint8)
