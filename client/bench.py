@@ -392,6 +392,8 @@ def run_configuration(host: str, port: int, scenario: str, n: int, opts: BenchOp
         "fps": (sum(fps_each) / len(fps_each)) if fps_each else None,
         "source_fps": _source_fps(info),
         "daemon_fps": info.get("fps") if info else None,     # the daemon's own count, for comparison
+        # the transport's own timings (its last ~1000 frames): capture thread -> loop, and fan-out
+        "daemon_transport_us": {k: ((info or {}).get("transport") or {}).get(k) for k in ("handoff_us", "fanout_us")},
         "drops": {"total": sum(r["missed"] for r in recs),
                   "per_subscriber": [r["missed"] for r in recs]},
         "received": sum(r["received"] for r in recs),
