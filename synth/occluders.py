@@ -112,15 +112,25 @@ def add_distractors(bg, n, rng, exclude):
     out = bg.copy()
     for _ in range(n):
         p = sample_face(rng)
-        p = replace(p, scene=replace(p.scene, distractors=0, glasses=False, hand=False, bars=0))
-        fp = float(rng.uniform(0.25, 0.6) * min(w, h))
+        p = replace(p, scene=replace(p.scene, distractors=0, glasses=False, hand=False, bars=0, body=False))
+        fp = float(rng.uniform(0.2, 0.5) * min(w, h))
         c = (float(rng.uniform(0, w)), float(rng.uniform(0, h)))
-        size = int(fp * 2)
+        size = max(8, int(fp * 2))
+        # Background faces are out of focus: render at half resolution (a quarter of the cost) and
+        # enlarge.
+        half = max(8, size // 2)
         tile_bg = np.clip(cv2.getRectSubPix(out, (size, size), c) * 255, 0, 255).astype(np.uint8)
-        img, _, _ = render(p, size, size, face_px=fp, rng=rng, background=tile_bg)
+        small_bg = cv2.resize(tile_bg, (half, half), interpolation=cv2.INTER_AREA)
+        img, _, _ = render(p, half, half, face_px=max(2.0, fp * half / size), rng=rng, background=small_bg)
+        img = cv2.resize(img, (size, size), interpolation=cv2.INTER_LINEAR)
         x0, y0 = int(round(c[0] - size / 2)), int(round(c[1] - size / 2))
         xs0, ys0 = max(0, x0), max(0, y0)
         xs1, ys1 = min(w, x0 + size), min(h, y0 + size)
         if xs1 > xs0 and ys1 > ys0:
-            out[ys0:ys1, xs0:xs1] = img[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0].astype(np.float32) / 255.0
+            # A soft round window: no square edge where the tile's background meets the scene's.
+            yy, xx = np.mgrid[0:size, 0:size].astype(np.float32)
+            r = np.hypot(xx - size / 2, yy - size / 2) / (size / 2)
+            a = np.clip((1.0 - r) / 0.25, 0, 1)[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0, None]
+            tile = img[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0].astype(np.float32) / 255.0
+            out[ys0:ys1, xs0:xs1] = tile * a + out[ys0:ys1, xs0:xs1] * (1 - a)
     return out

@@ -73,6 +73,7 @@ class Scene:
     glasses_shape: float = 0.5   # 0 round .. 1 rectangular
     hand: bool = False           # a hand-like occluder over part of the face
     bars: int = 0                # other occluding objects (bars, blobs)
+    body: bool = True            # neck and shoulders (off for distractor faces)
 
 
 @dataclass
@@ -188,8 +189,9 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     y_bottom_img = _lowest_visible_y(cam, height)
     # The body turns less than the head: in head coordinates it undoes most of the head's rotation.
     body_rot = rotation_matrix(0.3 * params.yaw, 0.2 * params.pitch, 0.3 * params.roll)
-    parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
-                          cam.project, (width, height))
+    if params.scene.body:
+        parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
+                              cam.project, (width, height))
     light = _light(params.lighting)
     fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
