@@ -59,6 +59,7 @@ class BenchOptions:
     daemon_pid: int | None = None            # its pid, for CPU% / RSS in --connect mode
     serve_args: list[str] = field(default_factory=list)
     peers: bool = False
+    peers_only: bool = False                 # skip the daemon and subscribers
     peers_video: str | None = None
     peers_frames: int | None = None
     peers_python: str | None = None
@@ -553,12 +554,15 @@ def run_bench(opts: BenchOptions) -> dict:
               "facemocap": __version__, "commit": git_commit(), "machine": machine_description(),
               "source": opts.source, "requested_fps": opts.fps, "paced": not opts.no_pace,
               "configurations": [], "peers": None}
-    if opts.peers:   # first, while the daemon is not running and competing for the cores
+    if opts.peers or opts.peers_only:   # first, while the daemon is not running and competing for the cores
         video = opts.peers_video or default_peers_video()
         if video is None:
             report["peers"] = {"error": "no video given (--peers-video) and no ../shared clip found"}
         else:
             report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python, opts.peers_model)
+    if opts.peers_only:
+        report["goals"] = evaluate_goals(report)
+        return report
     daemon = None
     try:
         if opts.connect:
@@ -597,6 +601,8 @@ def format_table(report: dict) -> str:
              f"{'scenario':<8} {'subs':>4} {'policy':<6} | {'e2e ms p50':>10} {'p90':>6} {'p99':>6} "
              f"{'max':>7} | {'transport p50':>13} {'p99':>6} | {'fps':>5} {'src':>5} | {'drops':>6} "
              f"{'max/sub':>7} | {'cpu%':>5} {'rss MB':>6} | {'bench cpu%':>10} | vs steady"]
+    if not report["configurations"]:
+        lines.pop()                      # --peers-only: no latency table
     for c in report["configurations"]:
         e, t, d = c["e2e_ms"], c["transport_ms"], c["drops"]
         lines.append(
@@ -661,8 +667,10 @@ def format_markdown(report: dict) -> str:
            f"{'' if report['paced'] else ' (not paced)'}."]
     info = report.get("daemon_info") or {}
     model = info.get("model") or {}
-    out.append(f"Daemon model: {model.get('path')} (version {model.get('version')}"
-               f"{', PLACEHOLDER' if model.get('placeholder') else ''}){'; DEGRADED: ' + info['degraded'] if info.get('degraded') else ''}.")
+    if info:
+        out.append(f"Daemon model: {model.get('path')} (version {model.get('version')}"
+                   f"{', PLACEHOLDER' if model.get('placeholder') else ''})"
+                   f"{'; DEGRADED: ' + info['degraded'] if info.get('degraded') else ''}.")
     settle = report.get("settle")
     if settle:
         out.append(f"Settle: reached {settle.get('reached')} after {settle.get('waited_s')} s ({_f(settle.get('fps'), '{:.1f}')} fps).")
@@ -682,9 +690,14 @@ def format_markdown(report: dict) -> str:
         stages = peers["results"].get("facemocap", {}).get("stages_ms_p50")
         if stages:
             out += ["", "facemocap stage medians (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items())]
-    out += ["", "| scenario | subs | policy | e2e p50 | p90 | p99 | max | transport p50 | p99 | fps / source | "
-            "drops (max/sub) | daemon CPU% | RSS MB | bench CPU% | load | p99 vs steady |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        model = peers["results"].get("facemocap", {}).get("model") or {}
+        if model:
+            out.append(f"facemocap model: {model.get('path')} (version {model.get('version')}"
+                       f"{', PLACEHOLDER' if model.get('placeholder') else ''}).")
+    if report["configurations"]:
+        out += ["", "| scenario | subs | policy | e2e p50 | p90 | p99 | max | transport p50 | p99 | fps / source | "
+                "drops (max/sub) | daemon CPU% | RSS MB | bench CPU% | load | p99 vs steady |",
+                "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in report["configurations"]:
         e, t, d = c["e2e_ms"], c["transport_ms"], c["drops"]
         out.append(f"| {c['scenario']} | {c['subscribers']} | {c['policy']} | {_f(e['p50'])} | {_f(e['p90'])} | "
@@ -733,7 +746,7 @@ def options_from_args(a: argparse.Namespace) -> BenchOptions:
     return BenchOptions(source=a.source, fps=fps or None, no_pace=a.no_pace, subscribers=a.subscribers, scenarios=a.scenarios,
                         scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
                         warmup_s=a.warmup, settle_s=a.settle, connect=a.connect, daemon_pid=a.daemon_pid,
-                        serve_args=a.serve_arg, peers=a.peers, peers_video=a.peers_video,
+                        serve_args=a.serve_arg, peers=a.peers, peers_only=a.peers_only, peers_video=a.peers_video,
                         peers_frames=a.peers_frames, peers_python=a.peers_python, peers_model=a.peers_model)
 
 
@@ -775,6 +788,7 @@ def register(sub) -> None:
                    help="extra argument for 'facemocap serve' (repeatable)")
     p.add_argument("--peers", action="store_true",
                    help="also time our pipeline and the peers (dlib seed, MediaPipe face mesh) on a clip")
+    p.add_argument("--peers-only", action="store_true", help="only --peers: no daemon, no subscribers")
     p.add_argument("--peers-video", help="clip for --peers (default: ../shared/data/videos/d3.mp4)")
     p.add_argument("--peers-frames", type=int, help="at most this many frames of the clip")
     p.add_argument("--peers-python", help="python of the peers' venv (default: .venv-peers)")
