@@ -51,7 +51,10 @@ def lit(value=200):
 
 
 def make_daemon(source, model=None, **kw):
-    pipeline = Pipeline(PipelineOptions(track_threshold=0.05, acquire_threshold=0.05), model=model)
+    """With ``model`` None: no model at all (cascade only), whether or not a packaged one exists."""
+    options = PipelineOptions(track_threshold=0.05, acquire_threshold=0.05,
+                              model_path=None if model is not None else "/nonexistent/landmarks.onnx")
+    pipeline = Pipeline(options, model=model)
     options = DaemonOptions(port=0, retry_initial_s=0.05, retry_max_s=0.1, **kw)
     return Daemon(options, source=source, pipeline=pipeline)
 
@@ -80,7 +83,8 @@ def test_every_frame_is_published_with_ground_truth_and_info(placeholder_model):
         info = c.info()
         assert info["fps"] > 0 and "detect" in info["stages"] and "median_ms" in info["stages"]["total"]
         assert info["source"]["kind"] == "test" and info["model"]["placeholder"] is True
-        assert "drops" in info and info["published"] >= 10
+        assert "drops" in info
+        assert wait_for(lambda: c.info()["published"] >= 10)
         assert c.health()["status"] == "SERVING"
 
 
