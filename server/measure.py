@@ -1,6 +1,7 @@
 """Measurements behind the capture defaults (docs/capture.md). Not tests: numbers to report.
 
     python -m facemocap.server.measure filters            # jitter (still face) and lag (moving face)
+    python -m facemocap.server.measure jitter             # the whole pipeline on a still face + camera noise
     python -m facemocap.server.measure detect             # cascade settings: real clips and renders
     python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
@@ -67,6 +68,39 @@ def cmd_filters(args) -> None:
             rows.append(filter_scores("one_euro", {"min_cutoff": mc, "beta": beta}, args.noise))
     for r in rows:
         print(json.dumps(r))
+
+
+def cmd_jitter(args) -> None:
+    """The whole pipeline on a still face with camera noise (Gaussian, sigma grey levels, fresh each
+    frame): per filter, the RMS frame-to-frame motion and the RMS spread of the published landmarks
+    around their mean, in px and in eye-corner distances (the model's own jitter, then filtered)."""
+    import cv2
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    from facemocap.synth import SyntheticFace
+    stills = {"synthetic frame 0": SyntheticFace(width=640, height=480, fps=30, seed=0).frame(0)[0]}
+    real = SHARED_VIDEOS / "d18.mp4"
+    if real.is_file():
+        stills["d18 frame 0 (real)"] = next(_frames(real, (640, 480)))
+    rng = np.random.default_rng(0)
+    for label, still in stills.items():
+        for name in ("none", "kalman", "one_euro"):
+            pipeline = Pipeline(PipelineOptions(threads=1, filter=name, model_path=args.model))
+            pts = []
+            for i in range(args.frames):
+                noisy = np.clip(still + rng.normal(0, args.sigma, still.shape), 0, 255).astype(np.uint8)
+                f = pipeline.process(noisy, int(i * 1e9 / 30))
+                if f.landmarks is not None and i >= 30:
+                    pts.append(f.landmarks.astype(np.float64))
+            if len(pts) < 2:
+                print(json.dumps({"still": label, "filter": name, "error": "no face tracked"}))
+                continue
+            p = np.array(pts)
+            iod = float(np.median(np.linalg.norm(p[:, 45] - p[:, 36], axis=1)))
+            step = float(np.sqrt(np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=2))))
+            spread = float(np.sqrt(np.mean(np.sum((p - p.mean(axis=0)) ** 2, axis=2))))
+            print(json.dumps({"still": label, "filter": name, "sigma": args.sigma, "frames": len(p),
+                              "frame_to_frame_px": round(step, 3), "spread_px": round(spread, 3),
+                              "spread_iod": round(spread / iod, 5), "iod_px": round(iod, 1)}))
 
 
 # --- video clips ------------------------------------------------------------------------------------
@@ -353,6 +387,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("filters")
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise, px per coordinate")
     p.set_defaults(func=cmd_filters)
+    p = sub.add_parser("jitter")
+    p.add_argument("--sigma", type=float, default=4.0, help="camera noise, grey levels")
+    p.add_argument("--frames", type=int, default=150)
+    p.set_defaults(func=cmd_jitter)
     p = sub.add_parser("detect")
     p.add_argument("--renders", type=int, default=70)
     p.set_defaults(func=cmd_detect)
