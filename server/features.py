@@ -14,7 +14,6 @@ and divided by the outer-eye-corner distance, so they do not depend on image sca
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +66,8 @@ MEASURES = ("openL", "openR", "gap", "width", "liftL", "liftR", "halfL", "halfR"
 # Where the neutral face sits in the recent distribution of each measure: eyes are open most of the
 # time (blinks are ~5% of frames), so a high percentile; the mouth is closed most of the time.
 NEUTRAL_PERCENTILE = {"openL": 70, "openR": 70, "gap": 20}
+_PERCENTILE_LEVELS = sorted({*NEUTRAL_PERCENTILE.values(), 50})
+_PERCENTILE_ROW = np.array([_PERCENTILE_LEVELS.index(NEUTRAL_PERCENTILE.get(m, 50)) for m in MEASURES])
 
 
 def raw_measures(points68: np.ndarray) -> dict[str, float]:
@@ -136,7 +137,10 @@ class FeatureExtractor:
 
     def __init__(self, options: FeatureOptions | None = None):
         self.options = options or FeatureOptions()
-        self._history: deque[np.ndarray] = deque(maxlen=self.options.history)
+        # Ring buffer of recent raw measures (rows), for the automatic neutral.
+        self._history = np.zeros((max(1, self.options.history), len(MEASURES)))
+        self._filled = 0
+        self._next = 0
         self._neutral: np.ndarray | None = None
         self._manual = False                  # neutral fixed by calibrate()
         self._collect: list[np.ndarray] | None = None
@@ -174,16 +178,15 @@ class FeatureExtractor:
     def forget(self) -> None:
         """A different user: also forget the history and the automatic neutral (not a calibrated one)."""
         self.reset()
-        self._history.clear()
+        self._filled = self._next = 0
         if not self._manual:
             self._neutral = None
 
     def _refresh_neutral(self) -> None:
-        if not self._history:
+        if not self._filled:
             return
-        h = np.array(self._history)
-        pct = np.array([NEUTRAL_PERCENTILE.get(m, 50) for m in MEASURES], dtype=np.float64)
-        self._neutral = np.array([np.percentile(h[:, i], pct[i]) for i in range(len(MEASURES))])
+        levels = np.percentile(self._history[: self._filled], _PERCENTILE_LEVELS, axis=0)   # (levels, measures)
+        self._neutral = levels[_PERCENTILE_ROW, np.arange(len(MEASURES))]
 
     # -- per frame ----------------------------------------------------------------------------------
     def update(self, points68: np.ndarray, timestamp_s: float | None = None) -> FeatureResult:
@@ -196,9 +199,11 @@ class FeatureExtractor:
                 self._neutral = np.median(np.array(self._collect), axis=0)
                 self._manual, self._collect = True, None
         if not self._manual:
-            self._history.append(vec)
+            self._history[self._next] = vec
+            self._next = (self._next + 1) % len(self._history)
+            self._filled = min(self._filled + 1, len(self._history))
             self._since_refresh += 1
-            if (self._neutral is None or len(self._history) <= self.options.min_history
+            if (self._neutral is None or self._filled <= self.options.min_history
                     or self._since_refresh >= self.options.refresh_every):
                 self._refresh_neutral()
                 self._since_refresh = 0
