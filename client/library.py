@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import random
 import select
 import socket
@@ -74,6 +75,9 @@ class _Core:
         self.failure: RpcError | None = None
         self.rtt_ns: int | None = None
         self.clock_offset_ns = 0
+        # Over loopback both ends read the same monotonic clock: the offset is exactly 0, and an
+        # estimate from pings would only add up to RTT/2 of noise (negative latencies under load).
+        self.same_host = False
         self.last_rtt_ns: int | None = None
         self._pings: dict[int, int] = {}
 
@@ -110,7 +114,7 @@ class _Core:
                 t1 = self._pings.pop(ev.ping_id, None)
                 if t1 is not None:
                     rtt = ev.rtt_ns(t_rx)
-                    if self.rtt_ns is None or rtt <= self.rtt_ns:   # the fastest round trip is the best clock sample
+                    if not self.same_host and (self.rtt_ns is None or rtt <= self.rtt_ns):   # the fastest round trip is the best clock sample
                         self.clock_offset_ns = ev.offset_ns(t_rx)
                     self.rtt_ns = rtt if self.rtt_ns is None else min(rtt, self.rtt_ns)
                     self.last_rtt_ns = rtt
@@ -224,6 +228,13 @@ def _decode(codec: FrameCodec, message: Any) -> Frame:
     return frame
 
 
+def _is_loopback(address: str) -> bool:
+    try:
+        return ipaddress.ip_address(address.split("%")[0]).is_loopback
+    except ValueError:
+        return False
+
+
 def _backoff(attempt: int) -> float:
     """Jittered exponential backoff, 0.1 s doubling to 5 s. gRPC's connection backoff has the same
     shape (±20 % jitter) starting at 1 s up to 120 s; a local daemon restarts in seconds, so we start
@@ -260,6 +271,7 @@ class Client:
         except OSError as e:
             raise RpcError(StatusCode.UNAVAILABLE, f"cannot connect to {self.host}:{self.port}: {e}") from None
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        core.same_host = _is_loopback(sock.getpeername()[0])
         self._sock, self._core = sock, core
         self._send(core.hello() + core.ping())
         deadline = time.monotonic() + self.timeout
@@ -554,6 +566,8 @@ class AsyncClient:
                 loop.create_connection(lambda: _AsyncProtocol(self, core), self.host, self.port), self.timeout)
         except (OSError, asyncio.TimeoutError) as e:
             raise RpcError(StatusCode.UNAVAILABLE, f"cannot connect to {self.host}:{self.port}: {e}") from None
+        peer = self._proto.transport.get_extra_info("peername") if self._proto.transport else None
+        core.same_host = bool(peer) and _is_loopback(peer[0])
         self._write(self._core.hello() + self._core.ping())
         try:
             await asyncio.wait_for(self._welcome.wait(), self.timeout)

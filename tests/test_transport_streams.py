@@ -394,7 +394,7 @@ def test_client_measures_rtt_and_clock_offset(server):
     with Client(port=server.port) as c:
         rtt = c.ping()
         assert 0 < rtt < 5e9 and c.rtt_ns <= rtt
-        assert abs(c.clock_offset_ns) <= rtt      # same host, same monotonic clock: offset within the RTT
+        assert c.clock_offset_ns == 0      # loopback: the same monotonic clock, no noisy estimate applied
 
 
 def test_async_subscribe_reconnects_with_backoff():
