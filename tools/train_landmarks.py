@@ -153,7 +153,15 @@ def hflip(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return image[:, ::-1], points[FLIP_68] * [-1, 1] + [(s - 1) / s, 0]
 
 
-def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator):
+# A detector re-acquire's crop is further off than render_dataset's detector-like jitter: measured on
+# renders (the cascade on 250 faces with |yaw| <= 45, facemocap.server.detect.crop_for_box vs the
+# landmark crop), its centre is off by 0.11 box sides (median), 0.23 (90th percentile). Training adds
+# this per-axis shift (in box sides) to those crops so the model learns to read them.
+DETECT_EXTRA_SHIFT = 0.09
+
+
+def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
+            detect: np.ndarray | None = None, crop_scale: float = 1.5):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
@@ -167,10 +175,11 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
         img, pts = images[i], points[i]
         if rng.random() < 0.5:
             img, pts = hflip(img, pts)
-        if conf[i] > 0.5 and rng.random() < 0.5:
+        far = detect is not None and detect[i]
+        if conf[i] > 0.5 and (far or rng.random() < 0.5):
             angle, scale = rng.normal(0, 6), math.exp(rng.normal(0, 0.05))
             m = cv2.getRotationMatrix2D((s / 2, s / 2), angle, scale)
-            m[:, 2] += rng.normal(0, 0.02 * s, 2)
+            m[:, 2] += rng.normal(0, (DETECT_EXTRA_SHIFT / crop_scale if far else 0.02) * s, 2)
             img = cv2.warpAffine(np.ascontiguousarray(img), m, (s, s), borderMode=cv2.BORDER_REPLICATE)
             pts = ((pts * s) @ m[:, :2].T + m[:, 2]) / s
         x = img.astype(np.float32)
@@ -326,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
 
         idx = rng.integers(0, len(train["images"]), cfg["batch_size"])
         conf_t = train["conf"][idx]
-        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng)
+        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1
+        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng, detect, meta["crop_scale"])
         pred, logit = net(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
