@@ -38,6 +38,7 @@ min_lr_frac = 0.02
 warmup_steps = 300
 weight_decay = 1e-4
 wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
+eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps are a few pixels: blinks)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
 width = 1.0                   # channel multiplier of the network
 threads = 2                   # torch threads (the machine has 2 cores)
@@ -118,11 +119,14 @@ class Exported(nn.Module):
         return pts, torch.sigmoid(logit)
 
 
-def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float) -> torch.Tensor:
+def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float,
+              point_weight: torch.Tensor | None = None) -> torch.Tensor:
     """Wing loss (Feng et al. 2018) per sample: log-like for small errors, L1 for large ones."""
     d = (pred - target).abs()
     c = w - w * math.log(1 + w / eps)
     loss = torch.where(d < w, w * torch.log1p(d / eps), d - c)
+    if point_weight is not None:
+        return (loss * point_weight[None, :, None]).sum(dim=(1, 2)) / (2 * point_weight.sum())
     return loss.mean(dim=(1, 2))
 
 
@@ -315,6 +319,8 @@ def main(argv: list[str] | None = None) -> int:
                          "shards": sorted(train_shards), "train_samples": len(train["images"]),
                          "metrics": metrics})
 
+    point_weight = torch.ones(68)
+    point_weight[36:48] = cfg["eye_weight"]
     stop = []   # SIGTERM/SIGINT: checkpoint and leave, to resume later
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.append(True))
@@ -340,7 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         pred, logit = net(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
-        lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"])
+        lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"], point_weight)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
         cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_t))
         loss = lm + cfg["conf_weight"] * cl
