@@ -47,6 +47,7 @@ ckpt_every_s = 180.0
 reload_every_s = 120.0        # look for new shards this often
 log_every = 50
 seed = 0
+init = ""                     # fine-tune: start from this checkpoint's weights (fresh optimizer and schedule)
 # -----------------------------------------------------------------------------
 
 # iBUG 68 left/right mirror table: FLIP_68[i] is the point that i becomes in the mirrored face.
@@ -295,6 +296,12 @@ def main(argv: list[str] | None = None) -> int:
         net.load_state_dict(state["model"])
         step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
         print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
+    elif cfg["init"]:
+        start = torch.load(cfg["init"], map_location="cpu", weights_only=False)
+        net = LandmarkNet(size, start["config"]["width"])
+        net.load_state_dict(start["model"])
+        state, step, elapsed, seen = None, 0, 0.0, 0
+        print(f"fine-tuning from {cfg['init']} (step {start['step']}, {start['elapsed'] / 60:.1f} min)", flush=True)
     else:
         positives = train["conf"] > 0.5
         net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0))
