@@ -64,6 +64,7 @@ class BenchOptions:
     peers_frames: int | None = None
     peers_python: str | None = None
     peers_model: str | None = None           # our landmark model for --peers (default: packaged)
+    peers_rounds: int = 3
 
 
 # --- subscribers (worker processes) -----------------------------------------------------------
@@ -449,30 +450,45 @@ def default_peers_video() -> str | None:
     return str(clip) if clip.is_file() else None
 
 
-def run_peers(video: str, frames: int | None, peers_python: str | None, model: str | None = None) -> dict:
-    """Our pipeline and each peer on the same clip, one after the other, each pinned to one core."""
+def run_peers(video: str, frames: int | None, peers_python: str | None, model: str | None = None,
+              rounds: int = 3) -> dict:
+    """Our pipeline and each peer on the same clip, each pinned to one core, in ``rounds`` interleaved
+    rounds (ours, peer, peer, ours, ...): a fast pipeline's pass lasts seconds, a slow one's a minute,
+    and the machine's load drifts in between; pooling the rounds gives each the same mix of moments."""
     py_peers = Path(peers_python) if peers_python else default_peers_python()
-    results = {}
-    for name in ["facemocap", *bench_peers.PEERS]:
-        python = sys.executable if name == "facemocap" else str(py_peers)
-        if name != "facemocap" and not Path(python).exists():
-            results[name] = {"available": False, "reason": f"no peers environment at {python} "
-                             "(make bench-peers sets it up)"}
-            continue
-        cmd = [python, bench_peers.__file__, "--pipeline", name, "--video", video,
-               *(["--frames", str(frames)] if frames else []),
-               *(["--model", model] if model and name == "facemocap" else [])]
-        log.info("timing %s on %s", name, video)
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
-        try:
-            results[name] = json.loads(out.stdout.strip().splitlines()[-1])
-        except (IndexError, json.JSONDecodeError):
-            results[name] = {"available": False, "reason": f"exit {out.returncode}: {out.stderr[-500:]}"}
+    results: dict[str, dict] = {}
+    times: dict[str, list[float]] = {}
+    for _ in range(max(1, rounds)):
+        for name in ["facemocap", *bench_peers.PEERS]:
+            if name in results and not results[name].get("available"):
+                continue
+            python = sys.executable if name == "facemocap" else str(py_peers)
+            if name != "facemocap" and not Path(python).exists():
+                results[name] = {"available": False, "reason": f"no peers environment at {python} "
+                                 "(make bench-peers sets it up)"}
+                continue
+            cmd = [python, bench_peers.__file__, "--pipeline", name, "--video", video,
+                   *(["--frames", str(frames)] if frames else []),
+                   *(["--model", model] if model and name == "facemocap" else [])]
+            log.info("timing %s on %s", name, video)
+            out = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+            try:
+                r = json.loads(out.stdout.strip().splitlines()[-1])
+            except (IndexError, json.JSONDecodeError):
+                r = {"available": False, "reason": f"exit {out.returncode}: {out.stderr[-500:]}"}
+            if not r.get("available"):
+                results[name] = r
+                continue
+            times.setdefault(name, []).extend(r.pop("times_ms"))
+            faces = results.get(name, {}).get("face_frames", 0) + r["face_frames"]
+            rounds_ms = results.get(name, {}).get("rounds_p50_ms", []) + [r["ms"]["p50"]]
+            results[name] = {**r, **bench_peers.summarize(times[name]), "face_frames": faces,
+                             "rounds_p50_ms": rounds_ms}
     ours = results["facemocap"].get("ms", {}).get("p50")
     for name, r in results.items():
         if name != "facemocap" and ours and r.get("available"):
             r["ratio_vs_facemocap"] = r["ms"]["p50"] / ours   # > 1: facemocap is that many times faster
-    return {"video": video, "size": list(bench_peers.SIZE), "results": results}
+    return {"video": video, "size": list(bench_peers.SIZE), "rounds": rounds, "results": results}
 
 
 # --- goals (issue 7), judged from the report itself -------------------------------------------------
@@ -559,7 +575,8 @@ def run_bench(opts: BenchOptions) -> dict:
         if video is None:
             report["peers"] = {"error": "no video given (--peers-video) and no ../shared clip found"}
         else:
-            report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python, opts.peers_model)
+            report["peers"] = run_peers(video, opts.peers_frames, opts.peers_python, opts.peers_model,
+                                        opts.peers_rounds)
     if opts.peers_only:
         report["goals"] = evaluate_goals(report)
         return report
@@ -747,7 +764,8 @@ def options_from_args(a: argparse.Namespace) -> BenchOptions:
                         scenario_subscribers=a.scenario_subscribers, duration_s=a.duration,
                         warmup_s=a.warmup, settle_s=a.settle, connect=a.connect, daemon_pid=a.daemon_pid,
                         serve_args=a.serve_arg, peers=a.peers, peers_only=a.peers_only, peers_video=a.peers_video,
-                        peers_frames=a.peers_frames, peers_python=a.peers_python, peers_model=a.peers_model)
+                        peers_frames=a.peers_frames, peers_python=a.peers_python, peers_model=a.peers_model,
+                        peers_rounds=a.peers_rounds)
 
 
 def _cmd_bench(a: argparse.Namespace) -> int:
@@ -792,6 +810,7 @@ def register(sub) -> None:
     p.add_argument("--peers-video", help="clip for --peers (default: ../shared/data/videos/d3.mp4)")
     p.add_argument("--peers-frames", type=int, help="at most this many frames of the clip")
     p.add_argument("--peers-python", help="python of the peers' venv (default: .venv-peers)")
+    p.add_argument("--peers-rounds", type=int, default=3, help="interleaved rounds per pipeline (default 3)")
     p.add_argument("--peers-model", help="our landmark model for --peers (default: the packaged one)")
     p.add_argument("--json", metavar="FILE", help="write every figure and the machine's description")
     p.add_argument("--markdown", metavar="FILE", help="write the figures as Markdown tables")

@@ -84,8 +84,12 @@ def time_per_frame(process: Callable[[np.ndarray, int], bool], frames: Iterator[
             faces += bool(face)
     if not times_ms:
         raise RuntimeError("the clip has too few frames to time")
+    return {**summarize(times_ms), "face_frames": faces, "times_ms": [round(t, 4) for t in times_ms]}
+
+
+def summarize(times_ms: list[float]) -> dict:
     t = np.asarray(times_ms)
-    return {"frames": len(t), "face_frames": faces,
+    return {"frames": len(t),
             "ms": {"p50": float(np.median(t)), "p90": float(np.percentile(t, 90)),
                    "p99": float(np.percentile(t, 99)), "mean": float(t.mean())},
             "fps": float(1000.0 / np.median(t))}
