@@ -680,8 +680,9 @@ def format_markdown(report: dict) -> str:
     m = report["machine"]
     out = [f"Run {report['date']}, facemocap {report['facemocap']} commit {report.get('commit') or '?'}, "
            f"{m.get('cpu_count')} cores ({m.get('cpu_model', m.get('processor'))}), load average at start "
-           f"{m.get('load_average')}, source {report['source']} at {_f(report.get('requested_fps'), '{:g}')} fps"
-           f"{'' if report['paced'] else ' (not paced)'}."]
+           f"{m.get('load_average')}" + (f", source {report['source']} at {_f(report.get('requested_fps'), '{:g}')} fps"
+                                          f"{'' if report['paced'] else ' (not paced)'}"
+                                          if report["configurations"] else "") + "."]
     info = report.get("daemon_info") or {}
     model = info.get("model") or {}
     if info:
