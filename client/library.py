@@ -493,8 +493,10 @@ class Client:
                 while not call.items and not call.done:
                     self._pump(None)
                 if policy == "latest":
-                    while call.items and self._readable():
-                        self._pump(None, wait=False)     # drain what has arrived, to yield the newest
+                    # Drain what has arrived, to yield the newest (not once the connection failed:
+                    # its socket stays readable at EOF but nothing more will be read from it).
+                    while call.items and core.failure is None and self._readable():
+                        self._pump(None, wait=False)
                 if call.items:
                     frame = _decode(codec, flow.take(call))   # first: the frame's latency excludes the credit
                     grant = flow.grant()

@@ -151,6 +151,36 @@ def test_shutdown_sends_goaway():
     c.close()
 
 
+def test_latest_subscription_ends_after_goaway_with_frames_still_buffered():
+    # Regression: frames and the GOAWAY arriving in one read left the "latest" drain loop spinning
+    # on a socket that stays readable (EOF) while the failed connection read nothing more.
+    import threading
+
+    server = make_server()
+    c = Client(port=server.port)
+    it = c.subscribe(policy="latest")
+    outcome: list = []
+    with DummyPublisher(server, fps=200):
+        next(it)
+        time.sleep(0.3)               # frames wait in the socket, unread
+    server.close()                    # GOAWAY lands behind them
+
+    def drain():
+        try:
+            for _ in it:
+                pass
+            outcome.append("ended")
+        except RpcError as e:
+            outcome.append(e.code)
+
+    t = threading.Thread(target=drain, daemon=True)
+    t.start()
+    t.join(10)
+    assert not t.is_alive(), "the subscription loop hung after GOAWAY"
+    assert outcome == [StatusCode.UNAVAILABLE]
+    c.close()
+
+
 def test_remote_bind_needs_flag_and_token():
     with pytest.raises(ValueError, match="allow_remote"):
         FrameServer(ServerOptions(host="0.0.0.0", port=0))
