@@ -12,7 +12,7 @@ import argparse
 import logging
 import sys
 import threading
-from typing import Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 from facemocap.protocol.frame import Frame
 
@@ -55,6 +55,18 @@ def daemon_frames(host: str, port: int, *, token: str | None = None, fields: lis
             log.warning("daemon at %s:%d unavailable (%s); retrying with backoff", host, port, why)
         stop.wait(delay)
         delay = min(delay * 2, backoff_s[1])
+
+
+def feed(frames: Iterable[Frame], encode: Callable[[Frame], bytes | None], send: Callable[[bytes], Any],
+         stop: threading.Event | None = None) -> None:
+    """The loop every bridge runs: encode each frame, send what the encoder returns (None = nothing
+    for this frame), until the frames end or ``stop`` is set."""
+    for frame in frames:
+        if stop is not None and stop.is_set():
+            break
+        message = encode(frame)
+        if message is not None:
+            send(message)
 
 
 def _host_port(text: str, default_port: int) -> tuple[str, int]:

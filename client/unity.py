@@ -364,16 +364,11 @@ def run_unity_bridge(daemon_host: str, daemon_port: int, options: UnityOptions |
     ``frames`` replaces the subscription (tests, recordings)."""
     options = options or UnityOptions()
     encoder, link = UnityEncoder(options), UnityLink(options)
+    from facemocap.client.bridges import daemon_frames, feed   # bridges.py imports this module
     if frames is None:
-        from facemocap.client.bridges import daemon_frames
         frames = daemon_frames(daemon_host, daemon_port, token=token, fields=UNITY_FIELDS, stop=stop)
     try:
-        for frame in frames:
-            if stop is not None and stop.is_set():
-                break
-            msg = encoder.encode(frame)
-            if msg is not None:
-                link.send(msg)
+        feed(frames, encoder.encode, link.send, stop)
     finally:
         link.close()
     return link.stats

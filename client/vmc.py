@@ -222,16 +222,11 @@ def run_vmc_bridge(daemon_host: str, daemon_port: int, options: VmcOptions | Non
     options = options or VmcOptions()
     encoder, sender = VmcEncoder(options), VmcSender(options)
     log.info("sending VMC to %s:%d", options.host, options.port)
+    from facemocap.client.bridges import daemon_frames, feed   # bridges.py imports this module
     if frames is None:
-        from facemocap.client.bridges import daemon_frames
         frames = daemon_frames(daemon_host, daemon_port, token=token, fields=VMC_FIELDS, stop=stop)
     try:
-        for frame in frames:
-            if stop is not None and stop.is_set():
-                break
-            datagram = encoder.encode(frame)
-            if datagram is not None:
-                sender.send(datagram)
+        feed(frames, encoder.encode, sender.send, stop)
     finally:
         sender.close()
     return sender.stats
