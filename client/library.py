@@ -324,7 +324,7 @@ class Client:
 
     @property
     def clock_offset_ns(self) -> int:
-        """Server monotonic clock minus ours (NTP-style estimate from pings; ~0 on the same host)."""
+        """Server monotonic clock minus ours: 0 over loopback (one clock), else the NTP-style ping estimate."""
         return self._core.clock_offset_ns if self._core else 0
 
     @property
