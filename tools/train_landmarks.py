@@ -78,7 +78,7 @@ def separable(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
 class LandmarkNet(nn.Module):
     """Gray crop -> 68 points (crop-normalised, 0..1) and a face-in-crop confidence logit.
 
-    Five stride-2 stages bring S to S/16; the points come from a fully connected layer over the
+    Four stride-2 stages bring S to S/16; the points come from a fully connected layer over the
     whole final feature map (keeps where things are, unlike global pooling), as an offset from the
     mean training shape. The confidence comes from pooled features.
     """
