@@ -242,9 +242,29 @@ def _backoff(attempt: int) -> float:
     return min(5.0, 0.1 * 2 ** attempt) * random.uniform(0.8, 1.2)
 
 
+class _ConnectionFacts:
+    """What both clients report from their connection's core (``self._core``)."""
+
+    _core: "_Core | None"
+
+    @property
+    def rtt_ns(self) -> int | None:
+        """Fastest ping round trip seen (without the server's turnaround)."""
+        return self._core.rtt_ns if self._core else None
+
+    @property
+    def clock_offset_ns(self) -> int:
+        """Server monotonic clock minus ours: 0 over loopback (one clock), else the NTP-style ping estimate."""
+        return self._core.clock_offset_ns if self._core else 0
+
+    @property
+    def welcome(self) -> Welcome | None:
+        return self._core.welcome if self._core else None
+
+
 # ---- blocking client ------------------------------------------------------------------------------
 
-class Client:
+class Client(_ConnectionFacts):
     """A blocking connection to a facemocap daemon. Not thread-safe: one thread per Client.
 
     Connects in the constructor (``RpcError(UNAVAILABLE)`` if the daemon is not there). With
@@ -316,20 +336,6 @@ class Client:
     @property
     def connected(self) -> bool:
         return self._sock is not None and self._core is not None and self._core.failure is None
-
-    @property
-    def rtt_ns(self) -> int | None:
-        """Fastest ping round trip seen (without the server's turnaround)."""
-        return self._core.rtt_ns if self._core else None
-
-    @property
-    def clock_offset_ns(self) -> int:
-        """Server monotonic clock minus ours: 0 over loopback (one clock), else the NTP-style ping estimate."""
-        return self._core.clock_offset_ns if self._core else 0
-
-    @property
-    def welcome(self) -> Welcome | None:
-        return self._core.welcome if self._core else None
 
     def ping(self, timeout: float | None = None) -> int:
         """Send one PING now and wait for its PONG; returns that round trip in ns."""
@@ -546,7 +552,7 @@ class _AsyncProtocol(asyncio.Protocol):
         self.client._on_lost(self.core, exc)
 
 
-class AsyncClient:
+class AsyncClient(_ConnectionFacts):
     """The asyncio twin of ``Client``: ``async with AsyncClient(port=...) as c: await c.info()``."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, token: str | None = None,
@@ -596,14 +602,6 @@ class AsyncClient:
 
     async def __aexit__(self, *exc: Any) -> None:
         await self.close()
-
-    @property
-    def rtt_ns(self) -> int | None:
-        return self._core.rtt_ns if self._core else None
-
-    @property
-    def clock_offset_ns(self) -> int:
-        return self._core.clock_offset_ns if self._core else 0
 
     def _write(self, data: bytes) -> None:
         if data and self._proto is not None and self._proto.transport is not None:
