@@ -27,9 +27,8 @@ def daemon_frames(host: str, port: int, *, token: str | None = None, fields: lis
     daemon is unreachable or goes away, and logs each change of state once. ``fields``: the frame
     fields the bridge uses (the daemon then sends only those). A refusal that retrying cannot fix (a
     wrong token, an unknown field) is raised as ``RpcError``."""
-    from facemocap.client import Client, RpcError, StatusCode
-
-    transient = (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED)
+    from facemocap.client import Client, RpcError
+    from facemocap.protocol.status import RETRYABLE
 
     stop = stop or threading.Event()
     delay, state = backoff_s[0], None
@@ -45,7 +44,7 @@ def daemon_frames(host: str, port: int, *, token: str | None = None, fields: lis
                         return
             why = "it ended the subscription"
         except RpcError as e:
-            if e.code not in transient:
+            if e.code not in RETRYABLE:
                 raise
             why = str(e)
         except OSError as e:

@@ -32,7 +32,7 @@ from facemocap.protocol.connection import (
     CLIENT, CLOSED, NEED_DATA, Connection, ConnectionClosed, Data, End, GoAway, Ping, Pong,
     ProtocolUsageError, Violation, Welcome)
 from facemocap.protocol.frame import Frame, FrameCodec
-from facemocap.protocol.status import RpcError, StatusCode
+from facemocap.protocol.status import RETRYABLE, RpcError, StatusCode
 
 __all__ = ["Client", "AsyncClient", "RpcError", "StatusCode", "Subscription"]
 
@@ -312,7 +312,7 @@ class Client(_ConnectionFacts):
                 self._connect()
                 return
             except RpcError as e:
-                if not self.reconnect or e.code not in (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED):
+                if not self.reconnect or e.code not in RETRYABLE:
                     raise
                 time.sleep(_backoff(attempt))
                 attempt += 1
@@ -485,7 +485,7 @@ class Client(_ConnectionFacts):
                     attempt = 0
                     break
                 except RpcError as e:
-                    if e.code not in (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED):
+                    if e.code not in RETRYABLE:
                         raise
 
     def _subscription(self, params: dict, policy: str, sub: Subscription) -> Iterator[Frame]:
@@ -706,7 +706,7 @@ class AsyncClient(_ConnectionFacts):
                     attempt = 0
                     break
                 except RpcError as e:
-                    if e.code not in (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED):
+                    if e.code not in RETRYABLE:
                         raise
 
     async def _subscription(self, params: dict, policy: str, sub: Subscription) -> AsyncIterator[Frame]:

@@ -259,12 +259,11 @@ def follow_stream(host: str, port: int, token: str | None,
     with the reason on stderr). After a first successful connection, a lost connection is
     reported through ``on_state`` and retried with backoff. Shared by the terminal and web views.
     """
-    from facemocap.protocol.status import RpcError, StatusCode
+    from facemocap.protocol.status import RETRYABLE, RpcError, StatusCode
 
     if connect is None:
         from facemocap.client import Client  # late: the drawing code needs no connection
         connect = Client
-    retryable = (StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED)
     ever_connected, backoff = False, 0.5
     while True:
         try:
@@ -280,7 +279,7 @@ def follow_stream(host: str, port: int, token: str | None,
             return 0
         except (RpcError, OSError) as e:
             reason = e.message if isinstance(e, RpcError) else (str(e) or type(e).__name__)
-            lost = isinstance(e, OSError) or e.code in retryable
+            lost = isinstance(e, OSError) or e.code in RETRYABLE
             if not (lost and ever_connected and retry):
                 on_state("cannot connect" if lost else "refused")
                 hint = ("Is the daemon running?  Start it with `facemocap serve` (or `facemocap demo`)."

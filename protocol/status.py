@@ -29,6 +29,12 @@ class StatusCode(IntEnum):
     UNAUTHENTICATED = 16
 
 
+# Codes a client retries with backoff: the daemon is not there (yet) or did not answer in time.
+# Anything else (a wrong token, a bad argument) is not fixed by trying again (gRPC's retry policy
+# likewise retries only codes the service declares retryable, UNAVAILABLE the usual one).
+RETRYABLE = frozenset({StatusCode.UNAVAILABLE, StatusCode.DEADLINE_EXCEEDED})
+
+
 def status_name(code: int) -> str:
     """Name of a code; unknown numbers (from a newer peer) read as UNKNOWN(n), never an exception."""
     try:
