@@ -68,6 +68,20 @@ def feed(frames: Iterable[Frame], encode: Callable[[Frame], bytes | None], send:
             send(message)
 
 
+def run_bridge(encode: Callable[[Frame], bytes | None], sink, fields: list[str], daemon_host: str,
+               daemon_port: int, *, token: str | None = None, stop: threading.Event | None = None,
+               frames: Iterable[Frame] | None = None):
+    """A whole bridge: subscribe to the daemon (unless ``frames`` is given: tests, recordings), feed
+    ``sink.send`` until stopped, close the sink; returns its ``stats``."""
+    if frames is None:
+        frames = daemon_frames(daemon_host, daemon_port, token=token, fields=fields, stop=stop)
+    try:
+        feed(frames, encode, sink.send, stop)
+    finally:
+        sink.close()
+    return sink.stats
+
+
 def _host_port(text: str, default_port: int) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep:

@@ -363,12 +363,6 @@ def run_unity_bridge(daemon_host: str, daemon_port: int, options: UnityOptions |
     """Subscribe to the daemon (latest-wins) and feed Unity until ``stop`` is set (or ``frames`` ends).
     ``frames`` replaces the subscription (tests, recordings)."""
     options = options or UnityOptions()
-    encoder, link = UnityEncoder(options), UnityLink(options)
-    from facemocap.client.bridges import daemon_frames, feed   # bridges.py imports this module
-    if frames is None:
-        frames = daemon_frames(daemon_host, daemon_port, token=token, fields=UNITY_FIELDS, stop=stop)
-    try:
-        feed(frames, encoder.encode, link.send, stop)
-    finally:
-        link.close()
-    return link.stats
+    from facemocap.client.bridges import run_bridge   # bridges.py imports this module
+    return run_bridge(UnityEncoder(options).encode, UnityLink(options), UNITY_FIELDS, daemon_host, daemon_port,
+                      token=token, stop=stop, frames=frames)

@@ -220,13 +220,7 @@ def run_vmc_bridge(daemon_host: str, daemon_port: int, options: VmcOptions | Non
                    token: str | None = None) -> VmcStats:
     """Subscribe to the daemon (latest-wins) and send one bundle per face frame until ``stop``."""
     options = options or VmcOptions()
-    encoder, sender = VmcEncoder(options), VmcSender(options)
     log.info("sending VMC to %s:%d", options.host, options.port)
-    from facemocap.client.bridges import daemon_frames, feed   # bridges.py imports this module
-    if frames is None:
-        frames = daemon_frames(daemon_host, daemon_port, token=token, fields=VMC_FIELDS, stop=stop)
-    try:
-        feed(frames, encoder.encode, sender.send, stop)
-    finally:
-        sender.close()
-    return sender.stats
+    from facemocap.client.bridges import run_bridge   # bridges.py imports this module
+    return run_bridge(VmcEncoder(options).encode, VmcSender(options), VMC_FIELDS, daemon_host, daemon_port,
+                      token=token, stop=stop, frames=frames)
