@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import http.client
+import importlib.util
 import json
 import shutil
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,24 +26,11 @@ AXIS_Y_RGB = (32, 192, 32)
 BAR_RGB = (80, 200, 80)
 LIGHT_RGB = (255, 212, 0)
 
-
-def face_points(cx: float, cy: float, s: float) -> np.ndarray:
-    """A plausible 68-point layout (iBUG order) around (cx, cy) with half-width s."""
-    def arc(x0, y0, w, h, degrees):
-        a = np.radians(degrees)
-        return np.stack([x0 + w * np.cos(a), y0 - h * np.sin(a)], 1)
-    jaw = arc(cx, cy, s, 1.2 * s, np.linspace(180, 360, 17))
-    brow_l = np.stack([np.linspace(cx - 0.8 * s, cx - 0.2 * s, 5), np.full(5, cy - 0.5 * s)], 1)
-    brow_r = (brow_l * (-1, 1) + (2 * cx, 0))[::-1]
-    ridge = np.stack([np.full(4, cx), np.linspace(cy - 0.3 * s, cy + 0.15 * s, 4)], 1)
-    base = np.stack([np.linspace(cx - 0.2 * s, cx + 0.2 * s, 5), np.full(5, cy + 0.25 * s)], 1)
-    eye_angles = [180, 120, 60, 0, -60, -120]
-    eyes = [arc(cx + dx, cy - 0.25 * s, 0.15 * s, 0.07 * s, eye_angles) for dx in (-0.4 * s, 0.4 * s)]
-    outer = np.concatenate([arc(cx, cy + 0.6 * s, 0.4 * s, 0.15 * s, np.linspace(180, 0, 7)),
-                            arc(cx, cy + 0.6 * s, 0.4 * s, 0.15 * s, np.linspace(-30, -150, 5))])
-    inner = np.concatenate([arc(cx, cy + 0.6 * s, 0.3 * s, 0.06 * s, [180, 135, 90, 45, 0]),
-                            arc(cx, cy + 0.6 * s, 0.3 * s, 0.06 * s, [-45, -90, -135])])
-    return np.concatenate([jaw, brow_l, brow_r, ridge, base, *eyes, outer, inner]).astype(np.float32)
+# the same schematic 68-point face the overlay tests draw, loaded by path (tests are not a package)
+_spec = importlib.util.spec_from_file_location("overlay_helpers", Path(__file__).with_name("test_overlay.py"))
+_overlay = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_overlay)
+face_points = _overlay.face_points
 
 
 LANDMARKS = face_points(320, 220, 110)
