@@ -28,21 +28,35 @@ import numpy as np
 # ---------------------------------------------------------------------------------------------
 # Profiles of the mean head, as knots (y, value). Widths and depths are divided by the section
 # envelope sin(alpha) at build time so that the crown and the chin bottom close smoothly.
-Y_TOP, Y_BOTTOM = -1.45, 1.43
+# The lower face (mouth line to chin) is drawn at LOWER_FACE of its first design: anthropometric
+# norms put stomion-menton near 0.5 and nasion-menton near 1.33 outer-eye-corner distances (Farkas),
+# and the first design's chin sat 0.09 U too low (the model card's AFW breakdown found the same bias).
+MOUTH_LINE, LOWER_FACE = 0.785, 0.86
+
+
+def _lower(y):
+    return y if y <= MOUTH_LINE else MOUTH_LINE + (y - MOUTH_LINE) * LOWER_FACE
+
+
+def _knots(rows):
+    return [(_lower(y), v) for y, v in rows]
+
+
+Y_TOP, Y_BOTTOM = -1.45, _lower(1.43)
 _Y_MID, _H_HALF = (Y_TOP + Y_BOTTOM) / 2, (Y_BOTTOM - Y_TOP) / 2
 
 # Frontal half-width of the head: below the eyes this is the 300-W jaw outline.
-_WIDTH = [(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
-          (0.025, 0.83), (0.246, 0.82), (0.47, 0.793), (0.689, 0.746), (0.894, 0.658),
-          (1.074, 0.524), (1.227, 0.362), (1.352, 0.20), (1.40, 0.10), (1.43, 0.0)]
+_WIDTH = _knots([(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
+                 (0.025, 0.83), (0.246, 0.82), (0.47, 0.793), (0.689, 0.746), (0.894, 0.658),
+                 (1.074, 0.524), (1.227, 0.362), (1.352, 0.20), (1.40, 0.10), (1.43, 0.0)])
 # z of the front (face) and of the back of each section, before the facial relief.
-_FRONT = [(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0.3, -1.03), (0.0, -1.0),
-          (0.4, -1.0), (0.8, -1.0), (1.1, -0.97), (1.3, -0.9), (1.43, -0.72)]
-_BACK = [(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
-         (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.35), (1.43, -0.72)]
+_FRONT = _knots([(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0.3, -1.03), (0.0, -1.0),
+                 (0.4, -1.0), (0.8, -1.0), (1.1, -0.97), (1.3, -0.9), (1.43, -0.72)])
+_BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
+                (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.35), (1.43, -0.72)])
 
 # Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16).
-_JAW_Y = np.array([0.025, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385])
+_JAW_Y = np.array([_lower(y) for y in (0.025, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385)])
 
 HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
 JAW_MAX_ANGLE = np.radians(27.0)
@@ -194,7 +208,7 @@ class HeadShape:
         self.eye_hu = 0.068 * i.eye_size * i.eye_height
         self.eye_hl = 0.036 * i.eye_size * i.eye_height
         self.eye_re = 0.16 * i.eye_size
-        self.mouth_y = 0.785 * fl + i.mouth_y
+        self.mouth_y = MOUTH_LINE * fl + i.mouth_y
         # Outer lip corner. Neutral mouth / eye-corner distance is 0.61, so that with the sampled
         # smiles the population mean is 0.65 as on real faces (docs/renderer.md).
         self.mouth_xc = 0.309 * i.mouth_width
@@ -304,8 +318,8 @@ class HeadShape:
             (0.055 * i.upper_lip, 0.0, 0.30 * i.mouth_width, my - 0.06, 0.07),
             (-0.012, 0.0, 0.03, my - 0.15, 0.06),
             (0.05 * i.lower_lip, 0.0, 0.26 * i.mouth_width, my + 0.08, 0.07),
-            (-0.02, 0.0, 0.25, my + 0.22, 0.05),
-            (0.05 * i.chin_depth, 0.0, 0.25 * i.chin_width, my + 0.40, 0.12),
+            (-0.02, 0.0, 0.25, my + 0.22 * LOWER_FACE, 0.05),
+            (0.05 * i.chin_depth, 0.0, 0.25 * i.chin_width, my + 0.40 * LOWER_FACE, 0.12 * LOWER_FACE),
         ]
         return tuple(np.array(c, np.float64) for c in zip(*rows))
 

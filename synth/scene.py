@@ -278,11 +278,13 @@ def sample_identity(rng: np.random.Generator) -> Identity:
 def sample_expression(rng: np.random.Generator) -> Expression:
     def eye():
         r = rng.random()
-        if r < 0.18:
+        # Closed and half-closed lids are over-represented (real clips blink ~5% of frames): a model
+        # that rarely saw them keeps its eye points open (v0.1.0's eyes closed only ~25%).
+        if r < 0.25:
             return float(rng.uniform(0.0, 0.08))        # closed
-        if r < 0.33:
+        if r < 0.45:
             return float(rng.uniform(0.08, 0.6))        # half
-        if r < 0.85:
+        if r < 0.88:
             return float(rng.uniform(0.6, 1.1))         # open
         return float(rng.uniform(1.1, 1.4))             # wide
     left = eye()

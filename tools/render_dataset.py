@@ -75,7 +75,7 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
         shift, scale, angle_err = abs(rng.normal(0, 0.04)), np.exp(rng.normal(0, 0.06)), rng.normal(0, 6)
         return box_c + shift * box_side * unit, nominal * scale, eye_line_angle(pts) + angle_err, shift, scale, angle_err
     if kind == KIND_DETECT:
-        shift, scale, angle_err = abs(rng.normal(0, 0.07)), np.exp(rng.uniform(-0.22, 0.22)), rng.normal(0, 12)
+        shift, scale, angle_err = abs(rng.normal(0, 0.09)), np.exp(rng.uniform(-0.22, 0.22)), rng.normal(0, 12)
         return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
     what, angle_err = rng.integers(3), rng.normal(0, 20)
     if what == 0:     # far off: a crop of a plausible face size whose centre is away from this face
