@@ -1,5 +1,7 @@
-"""Face detection: OpenCV's Haar frontal-face cascade (shipped in ``cv2.data``) on contrast-equalised gray.
+"""Face detection: OpenCV's Haar cascades (shipped in ``cv2.data``) on contrast-equalised gray.
 
+The frontal cascade runs first; only when it finds nothing, the profile cascade runs on the image
+and on its mirror (it knows one side only), which finds turned heads the frontal one misses.
 It runs only when the tracker has no face. Its parameters were chosen by measurement (docs/capture.md):
 the detection rate on the real frontal clips and the cost per frame. Its box is not the landmark box:
 ``crop_for_box`` maps it to the crop the landmark model expects, with offsets measured on renders.
@@ -17,6 +19,12 @@ import numpy as np
 @dataclass
 class DetectorOptions:
     cascade: str = "haarcascade_frontalface_default.xml"   # a file in cv2.data.haarcascades, or a path
+    # Fallback when the frontal cascade finds nothing ("" = none). Measured on renders at 40-60 deg yaw
+    # (docs/capture.md): the frontal cascade alone finds 19%, with the profile fallback 56%.
+    profile_cascade: str = "haarcascade_profileface.xml"
+    # The fallback costs two more cascade passes (~2x23 ms at 640x480): while no face is in view it
+    # runs on every n-th frontal miss only (the first miss included, so a still image always gets it).
+    profile_every: int = 3
     detect_width: int = 320       # the image is downscaled to this width first (cost grows with pixels)
     # Measured (docs/capture.md): every setting finds the face on 100% of the real frontal clips' frames;
     # on 70 near-frontal renders scale 1.1 / 3 neighbours finds 67% (1.2: 63%, 1.05: 77% at ~2x the cost).
@@ -31,6 +39,7 @@ class DetectorOptions:
 class Detection:
     box: tuple[float, float, float, float]   # x0, y0, x1, y1 in image pixels
     score: float                             # cascade neighbours (more = surer)
+    kind: str = "frontal"                    # "frontal", "profile" or "profile_mirrored"
 
 
 # Haar box -> tight 68-point box (see docs/capture.md): the landmark box's centre relative to the Haar
@@ -39,16 +48,27 @@ class Detection:
 # dlib's reference landmarks on d3/d18/WDA, 385 frames: dx -0.02, dy 0.17, side 0.85; the model is
 # trained for detector crops off by up to ~7% in position and +-22% in size, which covers both.)
 BOX_TO_LANDMARKS = {"dx": 0.0, "dy": 0.22, "side": 0.96}
+# The profile cascade's box, same measure over 97 detections on renders at up to 80 deg yaw
+# (`measure detect-profile`): dx 0.00, dy 0.18, side 0.77; dx flips with the mirror.
+PROFILE_TO_LANDMARKS = {"dx": 0.0, "dy": 0.18, "side": 0.77}
+_MAPPINGS = {"frontal": BOX_TO_LANDMARKS, "profile": PROFILE_TO_LANDMARKS,
+             "profile_mirrored": {**PROFILE_TO_LANDMARKS, "dx": -PROFILE_TO_LANDMARKS["dx"]}}
+
+
+def _load_cascade(name: str) -> cv2.CascadeClassifier:
+    path = Path(name) if Path(name).is_file() else Path(cv2.data.haarcascades) / name
+    cascade = cv2.CascadeClassifier(str(path))
+    if cascade.empty():
+        raise FileNotFoundError(f"cannot load the Haar cascade {path}")
+    return cascade
 
 
 class CascadeDetector:
     def __init__(self, options: DetectorOptions | None = None):
         self.options = options or DetectorOptions()
-        name = self.options.cascade
-        path = Path(name) if Path(name).is_file() else Path(cv2.data.haarcascades) / name
-        self._cascade = cv2.CascadeClassifier(str(path))
-        if self._cascade.empty():
-            raise FileNotFoundError(f"cannot load the Haar cascade {path}")
+        self._cascade = _load_cascade(self.options.cascade)
+        self._profile = _load_cascade(self.options.profile_cascade) if self.options.profile_cascade else None
+        self._misses = 0
         self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
 
     def gray(self, image: np.ndarray) -> np.ndarray:
@@ -68,25 +88,40 @@ class CascadeDetector:
                                                       interpolation=cv2.INTER_AREA)
         g = self.gray(small)
         min_side = max(16, int(o.min_face_fraction * min(g.shape[:2])))
-        boxes, neighbours = self._cascade.detectMultiScale2(
-            g, scaleFactor=o.scale_factor, minNeighbors=o.min_neighbors, minSize=(min_side, min_side))
-        found = [Detection((x / scale, y / scale, (x + bw) / scale, (y + bh) / scale), float(n))
-                 for (x, y, bw, bh), n in zip(np.asarray(boxes).reshape(-1, 4), np.asarray(neighbours).reshape(-1))]
+        found = self._run(self._cascade, g, min_side, scale, "frontal")
+        if not found and self._profile is not None and self._misses % max(1, o.profile_every) == 0:
+            found = (self._run(self._profile, g, min_side, scale, "profile")
+                     + self._run(self._profile, np.ascontiguousarray(g[:, ::-1]), min_side, scale, "profile_mirrored"))
+        self._misses = 0 if found else self._misses + 1
         found.sort(key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]), reverse=True)
         return found[: max(1, o.max_faces)]
 
+    def _run(self, cascade, g: np.ndarray, min_side: int, scale: float, kind: str) -> list[Detection]:
+        o = self.options
+        boxes, neighbours = cascade.detectMultiScale2(
+            g, scaleFactor=o.scale_factor, minNeighbors=o.min_neighbors, minSize=(min_side, min_side))
+        width = g.shape[1]
+        out = []
+        for (x, y, bw, bh), n in zip(np.asarray(boxes).reshape(-1, 4), np.asarray(neighbours).reshape(-1)):
+            if kind == "profile_mirrored":
+                x = width - x - bw
+            out.append(Detection((x / scale, y / scale, (x + bw) / scale, (y + bh) / scale), float(n), kind))
+        return out
 
-def landmark_box_for(box: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    """The tight 68-point box expected inside a Haar box (square, from the measured mapping)."""
+
+def landmark_box_for(box: tuple[float, float, float, float], kind: str = "frontal") -> tuple[float, float, float, float]:
+    """The tight 68-point box expected inside a Haar box of this kind (square, from the measured mapping)."""
+    m = _MAPPINGS[kind]
     x0, y0, x1, y1 = box
     bw = x1 - x0
-    cx = (x0 + x1) / 2 + BOX_TO_LANDMARKS["dx"] * bw
-    cy = (y0 + y1) / 2 + BOX_TO_LANDMARKS["dy"] * bw
-    half = BOX_TO_LANDMARKS["side"] * bw / 2
+    cx = (x0 + x1) / 2 + m["dx"] * bw
+    cy = (y0 + y1) / 2 + m["dy"] * bw
+    half = m["side"] * bw / 2
     return cx - half, cy - half, cx + half, cy + half
 
 
-def crop_for_box(box: tuple[float, float, float, float], crop_scale: float) -> tuple[tuple[float, float], float, float]:
-    """(center, size, angle) of the model's crop for a detection box (or a user-given face box)."""
-    x0, y0, x1, y1 = landmark_box_for(box)
+def crop_for_box(box: tuple[float, float, float, float], crop_scale: float,
+                 kind: str = "frontal") -> tuple[tuple[float, float], float, float]:
+    """(center, size, angle) of the model's crop for a detection box of this kind."""
+    x0, y0, x1, y1 = landmark_box_for(box, kind)
     return ((x0 + x1) / 2, (y0 + y1) / 2), crop_scale * (x1 - x0), 0.0

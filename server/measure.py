@@ -3,6 +3,7 @@
     python -m facemocap.server.measure filters            # jitter (still face) and lag (moving face)
     python -m facemocap.server.measure jitter             # the whole pipeline on a still face + camera noise
     python -m facemocap.server.measure detect             # cascade settings: real clips and renders
+    python -m facemocap.server.measure detect-profile     # the profile fallback: hit rate by yaw, box mapping
     python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
@@ -275,6 +276,53 @@ def cmd_detect(args) -> None:
                                                        "side": round(float(m[2]), 3)}}))
 
 
+def cmd_detect_profile(args) -> None:
+    """Frontal cascade alone vs with the profile fallback, by |yaw| on renders (no occluders), and the
+    median profile-box -> landmark-box mapping (as BOX_TO_LANDMARKS; mirrored boxes folded back)."""
+    from dataclasses import replace
+
+    from facemocap.server.crop import box_of
+    from facemocap.server.detect import CascadeDetector, DetectorOptions
+    from facemocap.synth import render, sample_face
+    rng = np.random.default_rng(args.seed)
+    detectors = {"frontal": CascadeDetector(DetectorOptions(profile_cascade="")),
+                 "with_profile": CascadeDetector(DetectorOptions(profile_every=1))}
+    bins = ((0, 20), (20, 40), (40, 60), (60, 81))
+    hits = {name: {b: [] for b in bins} for name in detectors}
+    mapping, wrong, cost = [], 0, []
+    while sum(len(v) for v in hits["frontal"].values()) < args.renders:
+        fp = sample_face(rng)
+        if abs(fp.pitch) > 25:
+            continue
+        fp = replace(fp, yaw=float(rng.uniform(-80, 80)), scene=replace(fp.scene, hand=False, bars=0, distractors=0))
+        img, pts, _ = render(fp, width=320, height=320, face_px=float(rng.uniform(90, 150)))
+        tb = np.array(box_of(pts))
+        tc, side = (tb[:2] + tb[2:]) / 2, max(tb[2] - tb[0], tb[3] - tb[1])
+        b = next(b for b in bins if b[0] <= abs(fp.yaw) < b[1])
+        for name, det in detectors.items():
+            t = time.perf_counter()
+            found = det.detect(img)
+            cost.append((name, time.perf_counter() - t))
+            ok = False
+            if found:
+                x0, y0, x1, y1 = found[0].box
+                c, bw = np.array([(x0 + x1) / 2, (y0 + y1) / 2]), x1 - x0
+                ok = bool(np.linalg.norm(c - tc) < 0.5 * (tb[2] - tb[0]))
+                if name == "with_profile" and found[0].kind != "frontal":
+                    wrong += not ok
+                    if ok:
+                        sign = -1.0 if found[0].kind == "profile_mirrored" else 1.0
+                        mapping.append([sign * (tc[0] - c[0]) / bw, (tc[1] - c[1]) / bw, side / bw])
+            hits[name][b].append(ok)
+    m = np.median(mapping, axis=0) if mapping else [np.nan] * 3
+    print(json.dumps({"renders": args.renders,
+                      "hit_rate_by_abs_yaw": {name: {f"{lo}-{hi}": round(float(np.mean(v)), 3) if v else None
+                                                     for (lo, hi), v in h.items()} for name, h in hits.items()},
+                      "median_ms": {name: round(1e3 * float(np.median([c for n, c in cost if n == name])), 2) for name in detectors},
+                      "profile_detections_off_face": wrong, "profile_detections_used": len(mapping),
+                      "profile_to_landmarks": {"dx": round(float(m[0]), 3), "dy": round(float(m[1]), 3), "side": round(float(m[2]), 3)}}))
+
+
 # --- synthetic end to end --------------------------------------------------------------------------
 
 def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -394,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("detect")
     p.add_argument("--renders", type=int, default=70)
     p.set_defaults(func=cmd_detect)
+    p = sub.add_parser("detect-profile")
+    p.add_argument("--renders", type=int, default=240)
+    p.add_argument("--seed", type=int, default=7)
+    p.set_defaults(func=cmd_detect_profile)
     p = sub.add_parser("pipeline")
     p.add_argument("--clip", help="video (default ../shared/data/videos/d18.mp4), padded to 640x480")
     p.add_argument("--repeat", type=int, default=3)

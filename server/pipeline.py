@@ -55,7 +55,7 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
         if not detections:
             return StillResult(None, None)
         box = detections[0].box
-        center, size, angle = crop_for_box(box, scale)
+        center, size, angle = crop_for_box(box, scale, detections[0].kind)
     else:
         center, size, angle = crop_for_face_box(box, scale)
     result = model.predict(image, center, size, angle)
@@ -260,7 +260,7 @@ class Pipeline:
             if found is None:
                 return
             t = self._clock()
-            result = model.predict(image, *crop_for_box(found.box, scale))
+            result = model.predict(image, *crop_for_box(found.box, scale, found.kind))
             if o.refine_on_acquire and result.face_confidence >= o.acquire_threshold:
                 result = model.predict(image, *crop_for_points(result.points, scale))
             timings["landmarks"] += (self._clock() - t) / 1e6
