@@ -10,10 +10,12 @@ and the codec maps positions to names.
 
 from __future__ import annotations
 
+import operator
+import struct
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
-import msgpack
+import msgspec
 import numpy as np
 
 SCHEMA_VERSION = 1
@@ -50,17 +52,20 @@ class Pose:
     translation: np.ndarray                           # (3,) in the 3D model's units (mm)
     reprojection_error: float                         # RMS, pixels
 
-    def to_wire(self) -> list[float]:
-        return [*np.asarray(self.rvec, np.float64).tolist(), *map(float, self.quaternion),
-                *map(float, self.euler_deg), *np.asarray(self.translation, np.float64).tolist(),
-                float(self.reprojection_error)]
+    def to_wire(self) -> bytes:
+        """14 float64 little-endian: rvec, quaternion (w, x, y, z), Euler, translation, reprojection error."""
+        return _POSE.pack(*np.asarray(self.rvec, np.float64).tolist(), *self.quaternion, *self.euler_deg,
+                          *np.asarray(self.translation, np.float64).tolist(), self.reprojection_error)
 
     @classmethod
-    def from_wire(cls, v: list[float]) -> "Pose":
-        if len(v) < 14:
-            raise ValueError("pose needs 14 numbers")
-        return cls(np.asarray(v[0:3], np.float64), tuple(v[3:7]), tuple(v[7:10]),
-                   np.asarray(v[10:13], np.float64), float(v[13]))
+    def from_wire(cls, b: bytes) -> "Pose":
+        if type(b) is not bytes or len(b) != _POSE.size:
+            raise ValueError(f"pose: expected {_POSE.size} bytes of float64")
+        v, a = _POSE.unpack(b), np.frombuffer(b, "<f8")     # a: read-only, like the decoded landmarks
+        return cls(a[0:3], v[3:7], v[7:10], a[10:13], v[13])
+
+
+_POSE = struct.Struct("<14d")
 
 
 @dataclass
@@ -88,26 +93,113 @@ class Frame:
     t_received_ns: int = 0
 
 
+_F32 = np.dtype("<f4")
+_NAN = float("nan")
+
+
 def _f32_bytes(a: np.ndarray | None, shape: tuple[int, ...]) -> bytes | None:
     if a is None:
         return None
-    a = np.ascontiguousarray(a, dtype="<f4")
+    if type(a) is not np.ndarray or a.dtype != _F32:
+        a = np.ascontiguousarray(a, dtype=_F32)
     if a.shape != shape:
         raise ValueError(f"expected shape {shape}, got {a.shape}")
     return a.tobytes()
 
 
-_F32 = np.dtype("<f4")
-_NAN = float("nan")
+def _exactly(n: int):
+    return msgspec.Meta(min_length=n, max_length=n)
 
 
-def _f32_array(b: Any, shape: tuple[int, ...]) -> np.ndarray | None:
-    if b is None:
-        return None
-    n = 4 * shape[0] * (shape[1] if len(shape) > 1 else 1)
-    if not isinstance(b, (bytes, bytearray, memoryview)) or len(b) != n:
-        raise ValueError(f"expected {n} bytes of float32")
-    return np.frombuffer(b, dtype=_F32).reshape(shape)
+class _Wire(msgspec.Struct, array_like=True):
+    """The frame array's schema 1, checked in C by msgspec (types, lengths) in about a microsecond.
+    array_like: positional on the wire; trailing positions may be missing (defaults) or extra (ignored),
+    which is exactly the append-only evolution rule."""
+
+    schema: int
+    frame_id: int
+    t_capture_ns: int
+    t_processed_ns: int
+    t_published_ns: int
+    face: bool
+    image_size: tuple[int, int] | None = None      # nil: not selected by the subscription
+    box: tuple[float, float, float, float] | None = None
+    face_confidence: float | None = None
+    landmarks: Annotated[bytes, _exactly(4 * 2 * N_LANDMARKS)] | None = None
+    confidence: Annotated[bytes, _exactly(4 * N_LANDMARKS)] | None = None
+    pose: Annotated[bytes, _exactly(14 * 8)] | None = None
+    features: bytes | None = None        # lengths of these two depend on the names: FrameCodec checks them
+    events: list[str] | None = None
+    timings: bytes | None = None
+    ground_truth: dict[str, Any] | None = None
+    preview: bytes | None = None
+
+
+class _NamedFloats:
+    """A name -> float map on the wire as float32 little-endian bytes in the names' order (the names
+    travel once, in ``describe``): one struct call each way instead of a msgpack float per value."""
+
+    def __init__(self, names: list[str], missing: float):
+        self.names, self.missing = list(names), missing
+        self.struct = struct.Struct(f"<{len(self.names)}f")
+        self._all = operator.itemgetter(*self.names) if len(self.names) > 1 else None
+
+    def pack(self, values: dict[str, float]) -> bytes | None:
+        if not values:
+            return None
+        try:
+            return self.struct.pack(*self._all(values))       # every name present: one C call
+        except (KeyError, TypeError):
+            get, missing = values.get, self.missing
+            return self.struct.pack(*[get(n, missing) for n in self.names])
+
+    def unpack(self, b: bytes | None) -> dict[str, float]:
+        return {} if b is None else dict(zip(self.names, self.struct.unpack(b)))
+
+
+class _FromWire:
+    """A field of a decoded frame that is built from its (already validated) wire value on first
+    access and then kept: a subscriber that reads only the pose never pays for the feature map."""
+
+    def __init__(self, wire_name: str, build):
+        self.wire_name, self.build = wire_name, build
+
+    def __set_name__(self, owner, name: str) -> None:
+        self.name = name
+
+    def __get__(self, frame, owner=None):
+        if frame is None:
+            return self
+        d = frame.__dict__
+        if self.name not in d:
+            d[self.name] = self.build(d["_codec"], getattr(d["_wire"], self.wire_name))
+        return d[self.name]
+
+    def __set__(self, frame, value) -> None:
+        frame.__dict__[self.name] = value
+
+
+class _DecodedFrame(Frame):
+    """What ``FrameCodec.from_wire`` returns: a ``Frame`` whose every field was checked on arrival,
+    with the arrays, the pose and the name -> value maps built lazily (``_FromWire``)."""
+
+    landmarks = _FromWire("landmarks", lambda c, b: None if b is None else np.frombuffer(b, _F32).reshape(N_LANDMARKS, 2))
+    confidence = _FromWire("confidence", lambda c, b: None if b is None else np.frombuffer(b, _F32))
+    pose = _FromWire("pose", lambda c, b: None if b is None else Pose.from_wire(b))
+    features = _FromWire("features", lambda c, b: c._features.unpack(b))
+    timings_ms = _FromWire("timings", lambda c, b: c._timings.unpack(b))
+
+
+def _numpy_to_python(obj: Any) -> Any:
+    """msgspec's hook for what it does not encode itself: numpy scalars and arrays (e.g. in ground_truth)."""
+    if isinstance(obj, (np.generic, np.ndarray)):
+        return obj.tolist()
+    raise TypeError(f"cannot encode {type(obj).__name__} in a frame")
+
+
+def pack_wire(wire: list[Any]) -> bytes:
+    """msgpack bytes of a frame array (msgspec's encoder: ~4x faster than msgpack.packb here)."""
+    return msgspec.msgpack.encode(wire, enc_hook=_numpy_to_python)
 
 
 class FrameCodec:
@@ -116,45 +208,46 @@ class FrameCodec:
     def __init__(self, feature_names: list[str], stage_names: list[str]):
         self.feature_names = list(feature_names)
         self.stage_names = list(stage_names)
+        self._features = _NamedFloats(self.feature_names, _NAN)     # NaN = not available
+        self._timings = _NamedFloats(self.stage_names, 0.0)         # a stage that did not run took 0 ms
 
     def to_wire(self, f: Frame) -> list[Any]:
-        get = f.features.get
-        feats = [float(get(n, _NAN)) for n in self.feature_names] if f.features else None
-        get = f.timings_ms.get
-        times = [float(get(n, 0.0)) for n in self.stage_names] if f.timings_ms else None
-        return [SCHEMA_VERSION, int(f.frame_id), int(f.t_capture_ns), int(f.t_processed_ns),
-                int(f.t_published_ns), bool(f.face), list(f.image_size),
-                None if f.box is None else [float(x) for x in f.box],
-                None if f.face_confidence is None else float(f.face_confidence),
+        # numpy scalars (an np.int64 id, np.float64 box corners) are converted by pack_wire's hook
+        return [SCHEMA_VERSION, f.frame_id, f.t_capture_ns, f.t_processed_ns, f.t_published_ns, bool(f.face),
+                list(f.image_size), None if f.box is None else list(f.box), f.face_confidence,
                 _f32_bytes(f.landmarks, (N_LANDMARKS, 2)), _f32_bytes(f.confidence, (N_LANDMARKS,)),
-                None if f.pose is None else f.pose.to_wire(), feats, list(f.events), times,
-                f.ground_truth, f.preview_jpeg]
+                None if f.pose is None else f.pose.to_wire(), self._features.pack(f.features), list(f.events),
+                self._timings.pack(f.timings_ms), f.ground_truth, f.preview_jpeg]
 
     def encode(self, f: Frame) -> bytes:
-        return msgpack.packb(self.to_wire(f), use_bin_type=True)
+        return pack_wire(self.to_wire(f))
 
     def from_wire(self, v: Any) -> Frame:
-        if not isinstance(v, (list, tuple)) or len(v) < F_FACE + 1:
-            raise ValueError("frame must be an array of at least 6 fields")
-        if v[F_SCHEMA] != SCHEMA_VERSION:
-            raise ValueError(f"unsupported frame schema {v[F_SCHEMA]!r}")
-        if len(v) < N_FIELDS:
-            v = list(v) + [None] * (N_FIELDS - len(v))  # missing trailing fields are absent
-        # Positions beyond N_FIELDS come from a newer schema and are ignored.
-        (_, frame_id, t_capture, t_processed, t_published, face, size, box, face_conf, landmarks, conf, pose,
-         feats, events, times, ground_truth, preview) = v[:N_FIELDS]
-        return Frame(
-            int(frame_id), int(t_capture), int(t_processed), int(t_published), bool(face),
-            tuple(size) if size else (0, 0),
-            None if box is None else tuple(map(float, box)),
-            face_conf,
-            _f32_array(landmarks, (N_LANDMARKS, 2)),
-            _f32_array(conf, (N_LANDMARKS,)),
-            None if pose is None else Pose.from_wire(pose),
-            {} if feats is None else dict(zip(self.feature_names, map(float, feats))),
-            list(events or []),
-            {} if times is None else dict(zip(self.stage_names, map(float, times))),
-            ground_truth, preview)
+        """A typed frame from a decoded msgpack array; ValueError names the first bad field."""
+        try:
+            # builtin_types: bytes arrive as bytes (msgpack bin); a str is an error, not base64
+            return self._frame(msgspec.convert(v, _Wire, builtin_types=(bytes,)))
+        except msgspec.ValidationError as e:
+            raise ValueError(f"bad frame: {e}") from None
 
     def decode(self, payload: bytes) -> Frame:
-        return self.from_wire(msgpack.unpackb(payload, raw=False, strict_map_key=True))
+        """A typed frame from msgpack bytes (parsed and checked in one pass); ValueError if bad."""
+        try:
+            return self._frame(msgspec.msgpack.decode(payload, type=_Wire))
+        except msgspec.DecodeError as e:     # ValidationError is a DecodeError
+            raise ValueError(f"bad frame: {e}") from None
+
+    def _frame(self, w: _Wire) -> Frame:
+        if w.schema != SCHEMA_VERSION:
+            raise ValueError(f"unsupported frame schema {w.schema!r}")
+        if w.features is not None and len(w.features) != self._features.struct.size:
+            raise ValueError(f"features: expected {self._features.struct.size} bytes of float32")
+        if w.timings is not None and len(w.timings) != self._timings.struct.size:
+            raise ValueError(f"timings: expected {self._timings.struct.size} bytes of float32")
+        f = _DecodedFrame.__new__(_DecodedFrame)
+        f.__dict__.update(
+            _codec=self, _wire=w, frame_id=w.frame_id, t_capture_ns=w.t_capture_ns, t_processed_ns=w.t_processed_ns,
+            t_published_ns=w.t_published_ns, face=w.face, image_size=w.image_size or (0, 0), box=w.box,
+            face_confidence=w.face_confidence, events=w.events or [], ground_truth=w.ground_truth,
+            preview_jpeg=w.preview, t_received_ns=0)
+        return f

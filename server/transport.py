@@ -35,7 +35,6 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
-import msgpack
 import numpy as np
 
 from facemocap import __version__
@@ -45,7 +44,8 @@ from facemocap.protocol.connection import (
     Limits, NEED_DATA, CLOSED, Ping, Pong, ProtocolUsageError, Request, StreamError, Violation, check_token,
     choose_version)
 from facemocap.protocol.frame import (
-    F_PREVIEW, FIELD_NAMES, N_LANDMARKS, POSE_NAMES, SCHEMA_VERSION, SELECTABLE_FIELDS, Frame, FrameCodec, Pose)
+    F_PREVIEW, FIELD_NAMES, N_LANDMARKS, POSE_NAMES, SCHEMA_VERSION, SELECTABLE_FIELDS, Frame, FrameCodec, Pose,
+    pack_wire)
 from facemocap.protocol.status import RpcError, StatusCode
 
 __all__ = ["FrameServer", "ServerOptions", "RpcError", "StatusCode", "HEALTH_STATES", "dummy_frame", "DUMMY_FEATURES",
@@ -717,7 +717,7 @@ def _encode_selection(wire: list[Any], fields: frozenset[str] | None, preview: b
                     wire[pos] = None
         if not preview:
             wire[F_PREVIEW] = None
-    return msgpack.packb(wire, use_bin_type=True)
+    return pack_wire(wire)
 
 
 # ---- a test pattern (NOT face tracking) ------------------------------------------------------------

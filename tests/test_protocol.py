@@ -205,12 +205,13 @@ def test_frame_round_trip(frame_id, face, pts, pose, feats, events):
     codec = FrameCodec(["a", "b", "c"], ["detect"])
     f = Frame(frame_id=frame_id, t_capture_ns=frame_id + 1, t_processed_ns=frame_id + 2, t_published_ns=frame_id + 3,
               face=face, image_size=(640, 480), landmarks=np.array(pts, np.float32).reshape(N_LANDMARKS, 2),
-              pose=Pose.from_wire(pose), features=dict(zip("abc", feats)), events=events,
+              pose=Pose(np.array(pose[0:3]), tuple(pose[3:7]), tuple(pose[7:10]), np.array(pose[10:13]), pose[13]),
+              features=dict(zip("abc", feats)), events=events,
               timings_ms={"detect": 1.5})
     g = codec.decode(codec.encode(f))
     assert (g.frame_id, g.face, g.t_published_ns, g.events) == (frame_id, face, frame_id + 3, events)
     np.testing.assert_array_equal(g.landmarks, f.landmarks)
-    assert g.pose.to_wire() == pytest.approx(f.pose.to_wire())
+    assert g.pose.to_wire() == f.pose.to_wire()                  # float64 on the wire: exact
     assert g.features == pytest.approx(f.features) and g.timings_ms == {"detect": 1.5}
 
 

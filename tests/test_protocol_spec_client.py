@@ -67,9 +67,10 @@ def test_a_client_written_from_the_spec_alone():
                 assert (kind, stream) == (DATA, 2)
                 frame = dict(zip(fields, msg))
                 landmarks = np.frombuffer(frame["landmarks"], "<f4").reshape(68, 2)
-                features = dict(zip(names, frame["features"]))
+                features = dict(zip(names, struct.unpack(f"<{len(names)}f", frame["features"])))
                 assert landmarks.shape == (68, 2) and set(features) == set(DUMMY_FEATURES)
-                assert len(frame["pose"]) == 14
+                qw, qx, qy, qz = struct.unpack("<14d", frame["pose"])[3:7]
+                assert abs(qw * qw + qx * qx + qy * qy + qz * qz - 1) < 1e-9      # a unit quaternion
                 ids.append(frame["frame_id"])
                 c.send(CREDIT, 2, 1)
             assert ids == sorted(ids)

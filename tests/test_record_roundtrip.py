@@ -65,7 +65,9 @@ def check_frame(got: Frame) -> None:
     want = frame(got.frame_id)
     assert (got.t_capture_ns, got.face, got.events) == (want.t_capture_ns, want.face, want.events)
     if want.face:
-        assert got.features == want.features and got.pose.euler_deg == want.pose.euler_deg
+        # features travel as float32 (docs/protocol.md), the pose as float64: both exact at that width
+        assert got.features == {k: float(np.float32(v)) for k, v in want.features.items()}
+        assert got.pose.euler_deg == want.pose.euler_deg
         np.testing.assert_array_equal(got.landmarks, want.landmarks)
 
 

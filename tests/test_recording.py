@@ -56,7 +56,8 @@ def assert_same(a: Frame, b: Frame) -> None:
     if a.face:
         np.testing.assert_array_equal(a.landmarks, b.landmarks)
         assert a.pose.euler_deg == b.pose.euler_deg and a.pose.quaternion == b.pose.quaternion
-        assert a.features == b.features and a.timings_ms == b.timings_ms
+        f32 = lambda d: {k: float(np.float32(v)) for k, v in d.items()}     # their width on the wire
+        assert f32(a.features) == f32(b.features) and f32(a.timings_ms) == f32(b.timings_ms)
     else:
         assert b.landmarks is None and b.pose is None
 
