@@ -214,7 +214,7 @@ class FrameCodec:
     def to_wire(self, f: Frame) -> list[Any]:
         # numpy scalars (an np.int64 id, np.float64 box corners) are converted by pack_wire's hook
         return [SCHEMA_VERSION, f.frame_id, f.t_capture_ns, f.t_processed_ns, f.t_published_ns, bool(f.face),
-                list(f.image_size), None if f.box is None else list(f.box), f.face_confidence,
+                f.image_size, f.box, f.face_confidence,       # tuples go out as msgpack arrays
                 _f32_bytes(f.landmarks, (N_LANDMARKS, 2)), _f32_bytes(f.confidence, (N_LANDMARKS,)),
                 None if f.pose is None else f.pose.to_wire(), self._features.pack(f.features), list(f.events),
                 self._timings.pack(f.timings_ms), f.ground_truth, f.preview_jpeg]
@@ -245,9 +245,9 @@ class FrameCodec:
         if w.timings is not None and len(w.timings) != self._timings.struct.size:
             raise ValueError(f"timings: expected {self._timings.struct.size} bytes of float32")
         f = _DecodedFrame.__new__(_DecodedFrame)
-        f.__dict__.update(
-            _codec=self, _wire=w, frame_id=w.frame_id, t_capture_ns=w.t_capture_ns, t_processed_ns=w.t_processed_ns,
-            t_published_ns=w.t_published_ns, face=w.face, image_size=w.image_size or (0, 0), box=w.box,
-            face_confidence=w.face_confidence, events=w.events or [], ground_truth=w.ground_truth,
-            preview_jpeg=w.preview, t_received_ns=0)
+        f.__dict__ = {"_codec": self, "_wire": w, "frame_id": w.frame_id, "t_capture_ns": w.t_capture_ns,
+                      "t_processed_ns": w.t_processed_ns, "t_published_ns": w.t_published_ns, "face": w.face,
+                      "image_size": w.image_size or (0, 0), "box": w.box, "face_confidence": w.face_confidence,
+                      "events": w.events or [], "ground_truth": w.ground_truth, "preview_jpeg": w.preview,
+                      "t_received_ns": 0}
         return f
