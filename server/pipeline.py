@@ -42,14 +42,17 @@ def crop_for_face_box(box: tuple[float, float, float, float], crop_scale: float)
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
-                        refine: int = 1) -> StillResult:
+                        refine: int | None = None) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
+    Default: 2 after a detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py,
+    300 faces; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
+    box_given = box is not None
     if box is None:
         detections = (detector or CascadeDetector()).detect(image)
         if not detections:
@@ -58,6 +61,8 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
         center, size, angle = crop_for_box(box, scale, detections[0].kind)
     else:
         center, size, angle = crop_for_face_box(box, scale)
+    if refine is None:
+        refine = 1 if box_given else 2
     result = model.predict(image, center, size, angle)
     for _ in range(max(0, refine)):
         center, size, angle = crop_for_points(result.points, scale)
