@@ -53,3 +53,30 @@ def crop_for_points(points68: np.ndarray, crop_scale: float, level: bool = True)
     x0, y0, x1, y1 = box_of(points68)
     angle = eye_line_angle(points68) if level else 0.0
     return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), angle
+
+
+# --- the eye crop (second stage: the lids are 1-3 px in the face crop, too few to see a blink) -------
+
+EYE_POINTS = {"left": list(range(36, 42)), "right": list(range(42, 48))}
+# The right eye is mirrored into the left eye's layout, so one eye model serves both: right point k
+# becomes left point EYE_MIRROR[k] (outer corner 45 <-> 36, inner 42 <-> 39, lids likewise).
+EYE_MIRROR = [3, 2, 1, 0, 5, 4]
+
+
+def crop_for_eye(eye6: np.ndarray, eye_scale: float) -> tuple[tuple[float, float], float, float]:
+    """(center, size, angle_deg) of the eye crop around six eye points in 300-W order: their mean,
+    ``eye_scale`` x the corner distance, levelled by the line from point 0 to point 3 (left to right
+    in the image for both eyes)."""
+    d = eye6[3] - eye6[0]
+    width = float(np.hypot(*d))
+    angle = float(np.degrees(np.arctan2(d[1], d[0])))
+    c = eye6.mean(axis=0)
+    return (float(c[0]), float(c[1])), eye_scale * max(width, 1e-3), angle
+
+
+def eye_crop_matrix(center: tuple[float, float], size: float, angle_deg: float, out: int, mirrored: bool) -> np.ndarray:
+    """Image -> eye-crop matrix; ``mirrored`` (the right eye) also flips the crop left-right, about its centre."""
+    m = crop_matrix(center, size, angle_deg, out)
+    if mirrored:
+        m = np.array([[-1.0, 0.0, float(out)], [0.0, 1.0, 0.0]]) @ np.vstack([m, [0.0, 0.0, 1.0]])
+    return m

@@ -4,6 +4,9 @@ Everything the runtime must know about a model (input size, channels, normalisat
 version, provenance, whether it is a placeholder) is read from the ONNX file's metadata, see
 docs/architecture.md. The model sees one crop (``facemocap.server.crop``: centre, side, angle) and
 answers 68 points in crop-normalised coordinates plus a confidence that a face fills the crop.
+
+A second, smaller model (``eyes.onnx``, when it is there) re-reads each eye from the full-resolution
+image: in the face crop the lids are 1-3 px apart, too few for the face model to see a blink.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from facemocap.server.crop import crop, crop_matrix, from_crop
+from facemocap.server.crop import (EYE_MIRROR, EYE_POINTS, crop, crop_for_eye, crop_matrix, eye_crop_matrix,
+                                   from_crop)
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +50,7 @@ class ModelInfo:
     placeholder: bool
 
     def describe(self) -> dict:
-        return {"path": self.path, "version": self.version, "input_size": self.input_size,
+        return {"path": self.path, "version": self.version, "order": self.landmark_order, "input_size": self.input_size,
                 "channels": self.channels, "crop_scale": self.crop_scale,
                 "training_data": self.training_data, "placeholder": self.placeholder}
 
@@ -58,11 +62,30 @@ class LandmarkResult:
     face_confidence: float         # 0..1: a face fills the crop
 
 
-def default_model_path() -> Path:
-    return Path(str(importlib.resources.files("facemocap") / "models" / "landmarks.onnx"))
+def default_model_path(name: str = "landmarks.onnx") -> Path:
+    return Path(str(importlib.resources.files("facemocap") / "models" / name))
 
 
-def _info_from_metadata(path: str, meta: dict[str, str]) -> ModelInfo:
+def _session(path: Path, threads: int):
+    """(onnxruntime session, its metadata) for a model file; ModelUnavailable with the reason."""
+    if not path.is_file():
+        raise ModelUnavailable(f"no model at {path}")
+    try:
+        import onnxruntime as ort
+    except Exception as e:  # noqa: BLE001 - a broken install must degrade, not crash
+        raise ModelUnavailable(f"onnxruntime cannot be imported: {e}") from None
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = max(1, int(threads))
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    try:
+        session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+        return session, dict(session.get_modelmeta().custom_metadata_map)
+    except Exception as e:  # noqa: BLE001 - corrupt files raise assorted onnxruntime errors
+        raise ModelUnavailable(f"{path}: onnxruntime cannot load it ({type(e).__name__}: {e})") from None
+
+
+def _info_from_metadata(path: str, meta: dict[str, str], order: str = "ibug68") -> ModelInfo:
     def get(key: str, default: str | None = None) -> str:
         value = meta.get(f"facemocap.{key}", default)
         if value is None:
@@ -84,17 +107,61 @@ def _info_from_metadata(path: str, meta: dict[str, str]) -> ModelInfo:
         raise ModelUnavailable(f"{path}: channels must be gray or bgr, not {info.channels!r}")
     if info.std <= 0 or info.crop_scale <= 0:
         raise ModelUnavailable(f"{path}: std and crop_scale must be positive")
-    if info.landmark_order != "ibug68":
-        raise ModelUnavailable(f"{path}: landmark order {info.landmark_order!r} is not ibug68")
+    if info.landmark_order != order:
+        raise ModelUnavailable(f"{path}: landmark order {info.landmark_order!r} is not {order}")
     return info
+
+
+def _patch(image: np.ndarray, m: np.ndarray, size: int, channels: str) -> np.ndarray:
+    """The crop in the model's channels (cut first, then converted: a 80 px patch, not the whole frame)."""
+    patch = crop(image, m, size)
+    if channels == "gray" and patch.ndim == 3:
+        return cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
+    if channels == "bgr" and patch.ndim == 2:
+        return cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
+    return patch
+
+
+class EyeModel:
+    """The eye stage: six points per eye from an eye crop of the full image (the right eye mirrored
+    into the left eye's layout, ``facemocap.server.crop.EYE_MIRROR``), both eyes in one batch."""
+
+    def __init__(self, session, info: ModelInfo):
+        self._session, self.info = session, info
+        self._input = session.get_inputs()[0].name
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, threads: int = 1) -> "EyeModel":
+        path = Path(path) if path is not None else default_model_path("eyes.onnx")
+        session, meta = _session(path, threads)
+        return cls(session, _info_from_metadata(str(path), meta, order="eye6"))
+
+    def refine(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """``points`` (68, 2) with the twelve eye points re-read from ``image`` (a copy)."""
+        s, out = self.info.input_size, points.copy()
+        batch, matrices = [], []
+        for side, mirrored in (("left", False), ("right", True)):
+            m = eye_crop_matrix(*crop_for_eye(points[EYE_POINTS[side]].astype(np.float64), self.info.crop_scale),
+                                s, mirrored)
+            batch.append(_patch(image, m, s, "gray"))
+            matrices.append((side, mirrored, m))
+        x = (np.stack(batch).astype(np.float32) * (1.0 / 255.0) - self.info.mean) * (1.0 / self.info.std)
+        eyes = self._session.run(["landmarks"], {self._input: x[:, None]})[0].reshape(2, 6, 2)
+        for (side, mirrored, m), eye in zip(matrices, eyes):
+            p = eye.astype(np.float64) * s
+            if mirrored:
+                p = p[EYE_MIRROR]
+            out[EYE_POINTS[side]] = from_crop(p, m)
+        return out
 
 
 class LandmarkModel:
     """One loaded model. ``predict`` is not thread-safe per instance (one capture loop owns it)."""
 
-    def __init__(self, session, info: ModelInfo):
+    def __init__(self, session, info: ModelInfo, eyes: EyeModel | None = None):
         self._session = session
         self.info = info
+        self.eyes = eyes
         self._input = session.get_inputs()[0].name
         names = [o.name for o in session.get_outputs()]
         if "landmarks" not in names or "confidence" not in names:
@@ -102,26 +169,27 @@ class LandmarkModel:
         self._outputs = ["landmarks", "confidence"]
 
     @classmethod
-    def load(cls, path: str | Path | None = None, threads: int = 1) -> "LandmarkModel":
-        """Load the packaged model (or ``path``); raises ModelUnavailable with the reason."""
+    def load(cls, path: str | Path | None = None, threads: int = 1,
+             eyes: str | Path | bool = True) -> "LandmarkModel":
+        """Load the packaged model (or ``path``); raises ModelUnavailable with the reason.
+
+        ``eyes``: True = the packaged eye model if it is there (without it the face model's own eye
+        points are used, and a warning says so), False = none, or a path (which must load).
+        """
         path = Path(path) if path is not None else default_model_path()
         if not path.is_file():
             raise ModelUnavailable(f"no landmark model at {path}")
-        try:
-            import onnxruntime as ort
-        except Exception as e:  # noqa: BLE001 - a broken install must degrade, not crash
-            raise ModelUnavailable(f"onnxruntime cannot be imported: {e}") from None
-        options = ort.SessionOptions()
-        options.intra_op_num_threads = max(1, int(threads))
-        options.inter_op_num_threads = 1
-        options.log_severity_level = 3
-        try:
-            session = ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
-            meta = dict(session.get_modelmeta().custom_metadata_map)
-        except Exception as e:  # noqa: BLE001 - corrupt files raise assorted onnxruntime errors
-            raise ModelUnavailable(f"{path}: onnxruntime cannot load it ({type(e).__name__}: {e})") from None
+        session, meta = _session(path, threads)
         info = _info_from_metadata(str(path), meta)
-        model = cls(session, info)
+        eye_model = None
+        if eyes is True:
+            try:
+                eye_model = EyeModel.load(None, threads)
+            except ModelUnavailable as e:
+                log.warning("no eye stage (blinks follow the face model's eye points only): %s", e.reason)
+        elif eyes:
+            eye_model = EyeModel.load(eyes, threads)
+        model = cls(session, info, eye_model)
         model._check_runs()
         if info.placeholder:
             log.warning("landmark model %s is a PLACEHOLDER (not accurate): %s", path, info.training_data)
@@ -141,11 +209,7 @@ class LandmarkModel:
         """The model's input tensor (1, C, S, S) for one crop, and the crop matrix."""
         s = self.info.input_size
         m = crop_matrix(center, size, angle, s)
-        if self.info.channels == "gray" and image.ndim == 3:
-            image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        elif self.info.channels == "bgr" and image.ndim == 2:
-            image = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-        patch = crop(image, m, s).astype(np.float32)
+        patch = _patch(image, m, s, self.info.channels).astype(np.float32)
         patch = (patch * (1.0 / 255.0) - self.info.mean) * (1.0 / self.info.std)
         tensor = patch[None, None] if patch.ndim == 2 else patch.transpose(2, 0, 1)[None]
         return np.ascontiguousarray(tensor), m
@@ -156,7 +220,10 @@ class LandmarkModel:
         landmarks, confidence = self._session.run(self._outputs, {self._input: tensor})
         landmarks = np.asarray(landmarks, np.float32).reshape(-1, N_POINTS, 2)[0]
         confidence = np.asarray(confidence, np.float32).reshape(-1)
-        points = from_crop(landmarks.astype(np.float64) * self.info.input_size, m).astype(np.float32)
+        points = from_crop(landmarks.astype(np.float64) * self.info.input_size, m)
+        if self.eyes is not None:
+            points = self.eyes.refine(image, points)
+        points = points.astype(np.float32)
         if confidence.size == N_POINTS:            # a model with per-point confidence
             per_point, face = np.clip(confidence, 0, 1), float(np.clip(confidence.mean(), 0, 1))
         else:                                      # per face (the contract's (N, 1))

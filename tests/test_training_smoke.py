@@ -97,3 +97,34 @@ def test_render_train_resume_export_load(tmp_path):
     result = model.predict(image, (80, 60), 90.0, 0.0)
     assert result.points.shape == (68, 2) and np.isfinite(result.points).all()
     assert 0.0 <= result.face_confidence <= 1.0
+
+
+def test_eye_task_render_train_export_and_the_runtime_eye_stage(tmp_path):
+    """The eye model's pipeline: eye crops with labels on the eye, a few steps, export, and a face
+    model + eye model that re-reads only the twelve eye points."""
+    data, run = tmp_path / "eyes", tmp_path / "run"
+    render_dataset.main(["--task", "eyes", "--out", str(data), "--count", "4", "--val-count", "2", "--workers", "1"])
+    with np.load(data / "train" / "shard_00000.npz") as z:
+        images, points = z["images"], z["points"]
+    s = render_dataset.EYE_SIZE
+    assert images.shape == (8, s, s) and points.shape == (8, 6, 2)
+    # corners first and last of the upper lid, left of the inner corner in every crop (right eyes mirrored)
+    assert (points[:, 0, 0] < points[:, 3, 0]).all()
+    assert (np.abs(points - 0.5) < 0.5).all()
+    args = [f"--data={data}", f"--out={run}", "--batch_size=8", "--eval_every_s=1e9", "--lid_weight=5", "--max_steps=2"]
+    train_landmarks.main(args)
+    card = export_onnx.export(run / "ckpt.pt", run / "eyes.onnx")
+    assert card["task"] == "eyes" and card["onnx_vs_torch_max_abs"] < export_onnx.TOLERANCE
+
+    from facemocap.server.landmarks import default_model_path
+    plain = LandmarkModel.load(default_model_path(), eyes=False)
+    with_eyes = LandmarkModel.load(default_model_path(), eyes=run / "eyes.onnx")
+    assert with_eyes.eyes is not None and with_eyes.eyes.info.landmark_order == "eye6"
+    from facemocap.synth import neutral_face, render
+    image, _, _ = render(neutral_face(), width=200, height=200, face_px=110)
+    a = plain.predict(image, (100, 100), 180.0).points
+    b = with_eyes.predict(image, (100, 100), 180.0).points
+    eye = np.zeros(68, bool)
+    eye[36:48] = True
+    assert np.array_equal(a[~eye], b[~eye]) and not np.array_equal(a[eye], b[eye])
+    assert np.abs(b[eye] - a[eye]).max() < 60          # still around the eyes, not somewhere else

@@ -7,12 +7,19 @@ import sys
 from pathlib import Path
 
 
+def _eyes(args) -> Path | bool:
+    """--eye-model: unset = the packaged eye model if present, "none" = the face model's own eye points."""
+    if args.eye_model is None:
+        return True
+    return False if args.eye_model == "none" else Path(args.eye_model)
+
+
 def _eval(args) -> int:
     from facemocap.server.landmarks import ModelUnavailable
     from facemocap.tools.evaluate import evaluate_set, format_score, plot_ced
 
     try:
-        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model)
+        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model, _eyes(args))
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval: {e}", file=sys.stderr)
         return 2
@@ -34,7 +41,7 @@ def _eval_video(args) -> int:
     from facemocap.tools.evaluate import compare_video
 
     try:
-        result = compare_video(Path(args.video), Path(args.reference), args.model, args.max_frames)
+        result = compare_video(Path(args.video), Path(args.reference), args.model, args.max_frames, _eyes(args))
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval-video: {e}", file=sys.stderr)
         return 2
@@ -75,6 +82,7 @@ def register(sub) -> None:
     p.add_argument("--box-mode", choices=("detect", "gt"), default="detect",
                    help="detect: the product finds the face; gt: crop from the annotated box")
     p.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
+    p.add_argument("--eye-model", default=None, help="eye model (default: the packaged one if present; none: off)")
     p.add_argument("--plot", metavar="OUT.png", default=None, help="write the cumulative error curve here")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--per-face", action="store_true", help="with --json: include each face's NME")
@@ -87,6 +95,7 @@ def register(sub) -> None:
     v.add_argument("video")
     v.add_argument("--reference", required=True, help="peer landmarks, e.g. ../shared/data/videos/dlib-reference/d3.jsonl")
     v.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
+    v.add_argument("--eye-model", default=None, help="eye model (default: the packaged one if present; none: off)")
     v.add_argument("--max-frames", type=int, default=10_000, help="stop after this many frames")
     v.add_argument("--json", action="store_true", help="print the result as JSON")
     v.add_argument("--series", action="store_true", help="with --json: include the per-frame series")

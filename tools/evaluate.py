@@ -137,7 +137,8 @@ def _points(result) -> np.ndarray | None:
     return None if result.points is None else np.asarray(result.points, np.float64).reshape(68, 2)
 
 
-def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None) -> tuple[Score, list[dict]]:
+def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None,
+                 eyes: Path | bool = True) -> tuple[Score, list[dict]]:
     """Run the product's image -> landmarks path over a labelled set and score it.
 
     box_mode "detect": the product finds the face itself (cascade -> crop -> model).
@@ -149,7 +150,7 @@ def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | Non
     from facemocap.server.landmarks import LandmarkModel
     from facemocap.server.pipeline import landmarks_for_image
 
-    model = LandmarkModel.load(model_path)
+    model = LandmarkModel.load(model_path, eyes=eyes)
     preds, details = [], []
     for row in rows:
         image = cv2.imread(str(set_dir / row["image"]), cv2.IMREAD_COLOR)
@@ -191,7 +192,8 @@ def video_measures(points: list[np.ndarray | None]) -> dict[str, np.ndarray]:
     return out
 
 
-def compare_video(video: Path, reference: Path, model_path: Path | None = None, max_frames: int = 10_000) -> dict:
+def compare_video(video: Path, reference: Path, model_path: Path | None = None, max_frames: int = 10_000,
+                  eyes: Path | bool = True) -> dict:
     """Correlate our per-frame eye/mouth measures with a peer's (e.g. dlib's) on the same clip.
 
     Each frame goes through the product's still-image path (detect -> crop -> model), so tracker
@@ -202,7 +204,7 @@ def compare_video(video: Path, reference: Path, model_path: Path | None = None, 
 
     ref_rows = [json.loads(line) for line in reference.read_text().splitlines() if line.strip()]
     ref = {int(r["frame"]): (None if r["points"] is None else np.asarray(r["points"], np.float64)) for r in ref_rows}
-    model = LandmarkModel.load(model_path)
+    model = LandmarkModel.load(model_path, eyes=eyes)
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise FileNotFoundError(f"cannot open video {video}")

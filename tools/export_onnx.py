@@ -6,6 +6,9 @@ Writes the model (input ``image`` (N, 1, S, S); outputs ``landmarks`` (N, 68, 2)
 beside the model.
 
     python -m facemocap.tools.export_onnx runs/lm-v1/ckpt.pt [--out facemocap/models/landmarks.onnx]
+
+An eye-task checkpoint (``render_dataset --task eyes``) exports the same way to ``eyes.onnx``:
+``landmarks`` (N, 6, 2) in the left eye's layout, ``facemocap.landmark_order`` = ``eye6``.
 """
 
 from __future__ import annotations
@@ -21,16 +24,19 @@ import onnxruntime as ort
 import torch
 
 from facemocap.tools.render_dataset import manifest_digest
-from facemocap.tools.train_landmarks import MEAN, STD, Exported, LandmarkNet
+from facemocap.tools.train_landmarks import MEAN, STD, TASKS, Exported, LandmarkNet
 
-DEFAULT_OUT = Path(__file__).resolve().parents[1] / "facemocap" / "models" / "landmarks.onnx"
+MODELS = Path(__file__).resolve().parents[1] / "facemocap" / "models"
+DEFAULT_OUT = {"face": MODELS / "landmarks.onnx", "eyes": MODELS / "eyes.onnx"}
+ORDER = {"face": "ibug68", "eyes": "eye6"}   # eye6: 300-W points 36-41 (a right eye arrives mirrored)
 VERSION = "0.1.0"
 TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confidence
 
 
 def load_checkpoint(path: Path) -> tuple[LandmarkNet, dict]:
     state = torch.load(path, map_location="cpu", weights_only=False)
-    net = LandmarkNet(state["input_size"], state["config"]["width"])
+    n_points = TASKS[state.get("task", "face")]["n_points"]
+    net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=n_points)
     net.load_state_dict(state["model"])
     return net.eval(), state
 
@@ -45,8 +51,10 @@ def agreement(net: LandmarkNet, onnx_path: Path, images: np.ndarray) -> float:
     return float(max(np.abs(o_pts - pts.numpy()).max(), np.abs(o_conf - conf.numpy()).max()))
 
 
-def export(ckpt: Path, out: Path = DEFAULT_OUT, check_images: np.ndarray | None = None) -> dict:
+def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None = None) -> dict:
     net, state = load_checkpoint(ckpt)
+    task = state.get("task", "face")
+    out = DEFAULT_OUT[task] if out is None else out
     size = int(state["input_size"])
     out.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, 1, size, size)
@@ -67,7 +75,7 @@ def export(ckpt: Path, out: Path = DEFAULT_OUT, check_images: np.ndarray | None 
         "facemocap.mean": str(MEAN),
         "facemocap.std": str(STD),
         "facemocap.crop_scale": str(state["crop_scale"]),
-        "facemocap.landmark_order": "ibug68",
+        "facemocap.landmark_order": ORDER[task],
         "facemocap.version": VERSION,
         "facemocap.training_data": recipe,
     }
@@ -75,7 +83,8 @@ def export(ckpt: Path, out: Path = DEFAULT_OUT, check_images: np.ndarray | None 
     del model.metadata_props[:]
     for k, v in meta.items():
         model.metadata_props.add(key=k, value=v)
-    model.doc_string = "facemocap 68-point landmark regressor, trained only on rendered faces"
+    model.doc_string = (f"facemocap {'68-point landmark' if task == 'face' else 'eye (6-point)'} regressor, "
+                        "trained only on rendered faces")
     onnx.checker.check_model(model)
     onnx.save(model, str(out))
 
@@ -85,7 +94,7 @@ def export(ckpt: Path, out: Path = DEFAULT_OUT, check_images: np.ndarray | None 
     if diff > TOLERANCE:
         raise SystemExit(f"ONNX and PyTorch disagree by {diff:.2e} (> {TOLERANCE:.0e}); not shipping {out}")
 
-    card = {"version": VERSION, "input_size": size, "channels": "gray", "crop_scale": state["crop_scale"],
+    card = {"version": VERSION, "task": task, "input_size": size, "channels": "gray", "crop_scale": state["crop_scale"],
             "params": sum(p.numel() for p in net.parameters()), "bytes": out.stat().st_size,
             "training": {"steps": state["step"], "minutes": round(state["elapsed"] / 60, 1),
                          "samples_seen": state["seen"], "train_samples": train_count,
@@ -99,11 +108,11 @@ def export(ckpt: Path, out: Path = DEFAULT_OUT, check_images: np.ndarray | None 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("checkpoint", type=Path)
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    ap.add_argument("--out", type=Path, help="default: facemocap/models/landmarks.onnx (eyes: eyes.onnx)")
     args = ap.parse_args(argv)
     card = export(args.checkpoint, args.out)
     print(json.dumps({k: card[k] for k in ("params", "bytes", "onnx_vs_torch_max_abs")}), file=sys.stderr)
-    print(f"wrote {args.out}", file=sys.stderr)
+    print(f"wrote {args.out or DEFAULT_OUT[card['task']]}", file=sys.stderr)
     return 0
 
 

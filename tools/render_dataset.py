@@ -44,6 +44,14 @@ SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
 KIND_TRACK, KIND_DETECT, KIND_NEGATIVE = 0, 1, 2
+# The eye task (--task eyes): both eyes of a larger face, each cut with the runtime's eye crop
+# (facemocap.server.crop.crop_for_eye), jittered like the face model's eye points are off.
+EYE_SIZE = 32            # eye crop side in pixels
+EYE_SCALE = 2.0          # eye crop side = EYE_SCALE x the eye's corner distance
+EYE_CANVAS = 144
+EYE_FACE_PX = (60, 100)  # the eye is then 10-17 px wide: about 1:1 in the 32 px crop
+EYE_MAX_YAW = 50.0       # beyond this the far eye is mostly hidden
+EYE_INFO_KEYS = ("yaw", "pitch", "openness", "mirrored", "shift", "scale", "angle_err")
 # -----------------------------------------------------------------------------
 
 
@@ -121,18 +129,56 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     return out
 
 
+def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, eye_scale: float = EYE_SCALE):
+    """Two samples (left eye, mirrored right eye) from one render, determined by (seed, split, index)."""
+    from dataclasses import replace
+
+    from facemocap.server.crop import EYE_MIRROR, EYE_POINTS, crop, crop_for_eye, eye_crop_matrix, to_crop
+    from facemocap.synth import render, sample_face
+
+    rng = np.random.default_rng([seed, SPLITS[split], index])
+    params = sample_face(rng)
+    params = replace(params, yaw=float(np.clip(params.yaw, -EYE_MAX_YAW, EYE_MAX_YAW)))
+    center = tuple(EYE_CANVAS / 2 + rng.normal(0, 4, 2))
+    img, pts, info = render(params, width=EYE_CANVAS, height=EYE_CANVAS, face_px=int(rng.integers(*EYE_FACE_PX)),
+                            center=center, rng=rng)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    out = []
+    for side, mirrored in (("left", False), ("right", True)):
+        eye = np.asarray(pts, np.float64)[EYE_POINTS[side]]
+        (cx, cy), crop_side, angle = crop_for_eye(eye, eye_scale)
+        width = crop_side / eye_scale
+        # the face model's eye points are off by a few percent of the eye-corner distance
+        shift = rng.normal(0, 0.12, 2) * width
+        scale, angle_err = float(np.exp(rng.normal(0, 0.1))), float(rng.normal(0, 6))
+        m = eye_crop_matrix((cx + shift[0], cy + shift[1]), crop_side * scale, angle + angle_err, size, mirrored)
+        points = to_crop(eye, m)
+        if mirrored:
+            points = points[EYE_MIRROR]
+        openness = info.get("eye_open_right" if mirrored else "eye_open_left", np.nan)
+        values = {"yaw": info.get("yaw", np.nan), "pitch": info.get("pitch", np.nan), "openness": openness,
+                  "mirrored": float(mirrored), "shift": float(np.hypot(*shift) / width), "scale": scale,
+                  "angle_err": angle_err}
+        row = np.array([float(values[k]) for k in EYE_INFO_KEYS], np.float32)
+        out.append((crop(gray, m, size), (points / size).astype(np.float32), np.float32(1.0), row))
+    return out
+
+
+TASKS = {"face": make_samples, "eyes": make_eye_samples}
+
+
 def shard_path(out: Path, split: str, shard: int) -> Path:
     return out / split / f"shard_{shard:05d}.npz"
 
 
 def render_shard(job: tuple) -> tuple[str, int, float]:
     """Render one shard to disk (atomically, so a killed job leaves no half file)."""
-    out, split, shard, seed, size, crop_scale, count = job
+    out, split, shard, seed, size, crop_scale, count, task = job
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
     start = shard * SHARD
     n = min(SHARD, count - start)
-    samples = [s for j in range(n) for s in make_samples(seed, split, start + j, size, crop_scale)]
+    samples = [s for j in range(n) for s in TASKS[task](seed, split, start + j, size, crop_scale)]
     images, points, conf, info = (np.stack(v) for v in zip(*samples))
     path = shard_path(Path(out), split, shard)
     tmp = path.with_suffix(".tmp.npz")
@@ -176,7 +222,8 @@ def progress(done: int, total: int, t0: float, rendered: int) -> None:
     sys.stderr.flush()
 
 
-def render_split(out: Path, split: str, count: int, seed: int, workers: int, size: int, crop_scale: float) -> None:
+def render_split(out: Path, split: str, count: int, seed: int, workers: int, size: int, crop_scale: float,
+                 task: str = "face") -> None:
     (out / split).mkdir(parents=True, exist_ok=True)
     shards = range((count + SHARD - 1) // SHARD)
     todo = [s for s in shards if not shard_path(out, split, s).exists()]
@@ -184,7 +231,7 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
     print(f"{split}: {count} renders ({count * CROPS_PER_RENDER} samples) in {len(shards)} shards, "
           f"{len(todo)} to render", file=sys.stderr)
     t0, rendered = time.perf_counter(), 0
-    jobs = [(str(out), split, s, seed, size, crop_scale, count) for s in todo]
+    jobs = [(str(out), split, s, seed, size, crop_scale, count, task) for s in todo]
     pool = Pool(workers) if workers > 1 else None
     try:
         for _path, n, _secs in (pool.imap_unordered(render_shard, jobs) if pool else map(render_shard, jobs)):
@@ -208,15 +255,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-count", type=int, default=1_000)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2)))
-    ap.add_argument("--size", type=int, default=INPUT_SIZE)
-    ap.add_argument("--crop-scale", type=float, default=CROP_SCALE)
+    ap.add_argument("--task", choices=sorted(TASKS), default="face",
+                    help="face: face crops for the landmark model; eyes: eye crops for the eye model")
+    ap.add_argument("--size", type=int, help=f"crop side (default {INPUT_SIZE}, eyes {EYE_SIZE})")
+    ap.add_argument("--crop-scale", type=float, help=f"crop / box side (default {CROP_SCALE}, eyes {EYE_SCALE})")
     args = ap.parse_args(argv)
+    eyes = args.task == "eyes"
+    args.size = args.size or (EYE_SIZE if eyes else INPUT_SIZE)
+    args.crop_scale = args.crop_scale or (EYE_SCALE if eyes else CROP_SCALE)
 
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"input_size": args.size, "crop_scale": args.crop_scale, "seed": args.seed, "shard": SHARD,
-            "count": args.count, "val_count": args.val_count, "info_keys": list(INFO_KEYS),
-            "negative_fraction": NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
-            "canvas": CANVAS, "face_px": list(FACE_PX),
+            "count": args.count, "val_count": args.val_count, "task": args.task,
+            "info_keys": list(EYE_INFO_KEYS if eyes else INFO_KEYS),
+            "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
+            "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
@@ -226,8 +279,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
-    render_split(args.out, "val", args.val_count, args.seed, args.workers, args.size, args.crop_scale)
-    render_split(args.out, "train", args.count, args.seed, args.workers, args.size, args.crop_scale)
+    for split, count in (("val", args.val_count), ("train", args.count)):
+        render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0
 

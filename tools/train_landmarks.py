@@ -39,6 +39,7 @@ warmup_steps = 300
 weight_decay = 1e-4
 wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
 eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps are a few pixels: blinks)
+lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower lid points, see lid_gap_loss)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
 width = 1.0                   # channel multiplier of the network
 threads = 2                   # torch threads (the machine has 2 cores)
@@ -83,7 +84,8 @@ class LandmarkNet(nn.Module):
     mean training shape. The confidence comes from pooled features.
     """
 
-    def __init__(self, input_size: int = 80, width: float = 1.0, mean_shape: np.ndarray | None = None):
+    def __init__(self, input_size: int = 80, width: float = 1.0, mean_shape: np.ndarray | None = None,
+                 n_points: int = 68):
         super().__init__()
         c = [max(8, int(round(x * width))) for x in (16, 32, 64, 128, 256)]
         self.features = nn.Sequential(
@@ -95,17 +97,18 @@ class LandmarkNet(nn.Module):
         )
         n = input_size // 16
         self.squeeze = conv_bn(c[4], 48, 1)
-        self.points = nn.Linear(48 * n * n, 136)
+        self.n_points = n_points
+        self.points = nn.Linear(48 * n * n, 2 * n_points)
         self.conf = nn.Sequential(nn.Linear(c[4], 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
-        shape = np.full((68, 2), 0.5, np.float32) if mean_shape is None else mean_shape
-        self.register_buffer("mean_shape", torch.as_tensor(shape, dtype=torch.float32).reshape(136))
+        shape = np.full((n_points, 2), 0.5, np.float32) if mean_shape is None else mean_shape
+        self.register_buffer("mean_shape", torch.as_tensor(shape, dtype=torch.float32).reshape(2 * n_points))
         nn.init.normal_(self.points.weight, std=1e-3)
         nn.init.zeros_(self.points.bias)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         f = self.features(x)
         pts = self.mean_shape + self.points(self.squeeze(f).flatten(1))
-        return pts.view(-1, 68, 2), self.conf(f.mean((2, 3)))
+        return pts.view(-1, self.n_points, 2), self.conf(f.mean((2, 3)))
 
 
 class Exported(nn.Module):
@@ -131,9 +134,29 @@ def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float,
     return loss.mean(dim=(1, 2))
 
 
-def nme(pred: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Per-face mean point error over the outer-eye-corner distance (300-W definition)."""
-    iod = np.linalg.norm(target[:, 45] - target[:, 36], axis=1)
+# What differs between the two tasks (the dataset's "task"): the face model's 68 points, or one eye's
+# six (the right eye mirrored into the left's layout, facemocap.server.crop.EYE_MIRROR).
+TASKS = {
+    "face": {"n_points": 68, "flip": FLIP_68, "norm": (36, 45), "lids": [[37, 41], [38, 40], [43, 47], [44, 46]]},
+    "eyes": {"n_points": 6, "flip": np.array([3, 2, 1, 0, 5, 4]), "norm": (0, 3), "lids": [[1, 5], [2, 4]]},
+}
+
+
+def lid_gap_loss(pred: torch.Tensor, target: torch.Tensor, eps: float, lids: torch.Tensor) -> torch.Tensor:
+    """Per sample: wing-like (log) error of the four upper-minus-lower lid vectors, in crop pixels.
+
+    The point loss alone lets a small net predict an average eye that is never closed: a blink moves
+    four points by 1-3 px, less than the face's placement error. This term sees only the opening.
+    """
+    gap_p = pred[:, lids[:, 0]] - pred[:, lids[:, 1]]
+    gap_t = target[:, lids[:, 0]] - target[:, lids[:, 1]]
+    return torch.log1p((gap_p - gap_t).abs() / eps).mean(dim=(1, 2))
+
+
+def nme(pred: np.ndarray, target: np.ndarray, norm: tuple[int, int] = (36, 45)) -> np.ndarray:
+    """Per-sample mean point error over the distance of the `norm` points (300-W: the outer eye
+    corners; for an eye, its own corners)."""
+    iod = np.linalg.norm(target[:, norm[1]] - target[:, norm[0]], axis=1)
     return np.linalg.norm(pred - target, axis=2).mean(axis=1) / np.maximum(iod, 1e-6)
 
 
@@ -152,10 +175,10 @@ def stack(shards: dict[str, dict]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([s[k] for s in shards.values()]) for k in ("images", "points", "conf", "info")}
 
 
-def hflip(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def hflip(image: np.ndarray, points: np.ndarray, flip: np.ndarray = FLIP_68) -> tuple[np.ndarray, np.ndarray]:
     """Mirror a crop and its crop-normalised points (pixel u -> S - 1 - u, left/right swapped)."""
     s = image.shape[1]
-    return image[:, ::-1], points[FLIP_68] * [-1, 1] + [(s - 1) / s, 0]
+    return image[:, ::-1], points[flip] * [-1, 1] + [(s - 1) / s, 0]
 
 
 # A detector re-acquire's crop is further off than render_dataset's detector-like jitter: measured on
@@ -166,7 +189,7 @@ DETECT_EXTRA_SHIFT = 0.09
 
 
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
-            detect: np.ndarray | None = None, crop_scale: float = 1.5):
+            detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
@@ -179,7 +202,7 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
     for i in range(n):
         img, pts = images[i], points[i]
         if rng.random() < 0.5:
-            img, pts = hflip(img, pts)
+            img, pts = hflip(img, pts, flip)
         far = detect is not None and detect[i]
         if conf[i] > 0.5 and (far or rng.random() < 0.5):
             angle, scale = rng.normal(0, 6), math.exp(rng.normal(0, 0.05))
@@ -234,7 +257,7 @@ def to_tensor(images: np.ndarray) -> torch.Tensor:
 
 
 @torch.no_grad()
-def evaluate(net: LandmarkNet, val: dict[str, np.ndarray]) -> dict[str, float]:
+def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face") -> dict[str, float]:
     net.eval()
     preds, confs = [], []
     for i in range(0, len(val["images"]), 256):
@@ -244,7 +267,12 @@ def evaluate(net: LandmarkNet, val: dict[str, np.ndarray]) -> dict[str, float]:
     net.train()
     pred, conf = np.concatenate(preds), np.concatenate(confs)
     pos = val["conf"] > 0.5
-    errors = nme(pred[pos], val["points"][pos])
+    errors = nme(pred[pos], val["points"][pos], TASKS[task]["norm"])
+    if task == "eyes":   # does the predicted opening follow the true one (the point of this model)?
+        a, b = TASKS["eyes"]["lids"][0]
+        gap = lambda q: np.linalg.norm(q[:, a] - q[:, b], axis=1) / np.linalg.norm(q[:, 3] - q[:, 0], axis=1)
+        return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
+                "opening_corr": float(np.corrcoef(gap(pred), gap(val["points"]))[0, 1])}
     kind = val["info"][pos, INFO_KEYS.index("kind")]
     return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
             "nme_track": float(errors[kind == 0].mean()) if (kind == 0).any() else float("nan"),
@@ -283,6 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = json.loads((data_dir / "dataset.json").read_text())
     size = int(meta["input_size"])
+    task = meta.get("task", "face")
+    spec = TASKS[task]
 
     train_shards = load_split(data_dir / "train", {})
     val = stack(load_split(data_dir / "val", {}))
@@ -292,19 +322,19 @@ def main(argv: list[str] | None = None) -> int:
     ckpt_path = out_dir / "ckpt.pt"
     if ckpt_path.exists():
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, state["config"]["width"])
+        net = LandmarkNet(size, state["config"]["width"], n_points=spec["n_points"])
         net.load_state_dict(state["model"])
         step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
         print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
     elif cfg["init"]:
         start = torch.load(cfg["init"], map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, start["config"]["width"])
+        net = LandmarkNet(size, start["config"]["width"], n_points=spec["n_points"])
         net.load_state_dict(start["model"])
         state, step, elapsed, seen = None, 0, 0.0, 0
         print(f"fine-tuning from {cfg['init']} (step {start['step']}, {start['elapsed'] / 60:.1f} min)", flush=True)
     else:
         positives = train["conf"] > 0.5
-        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0))
+        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"])
         state, step, elapsed, seen = None, 0, 0.0, 0
     net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
@@ -322,12 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     def checkpoint(metrics: dict | None = None) -> None:
         save(ckpt_path, {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step,
                          "elapsed": elapsed, "seen": seen, "config": cfg, "input_size": size,
-                         "crop_scale": meta["crop_scale"], "dataset": meta,
+                         "crop_scale": meta["crop_scale"], "dataset": meta, "task": task,
                          "shards": sorted(train_shards), "train_samples": len(train["images"]),
                          "metrics": metrics})
 
-    point_weight = torch.ones(68)
-    point_weight[36:48] = cfg["eye_weight"]
+    point_weight = torch.ones(spec["n_points"])
+    if task == "face":
+        point_weight[36:48] = cfg["eye_weight"]
+    lids = torch.tensor(spec["lids"])
     stop = []   # SIGTERM/SIGINT: checkpoint and leave, to resume later
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.append(True))
@@ -348,12 +380,15 @@ def main(argv: list[str] | None = None) -> int:
 
         idx = rng.integers(0, len(train["images"]), cfg["batch_size"])
         conf_t = train["conf"][idx]
-        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1
-        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng, detect, meta["crop_scale"])
+        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None
+        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng, detect, meta["crop_scale"],
+                                 spec["flip"])
         pred, logit = net(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
         lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"], point_weight)
+        if cfg["lid_weight"]:
+            lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * size, target * size, cfg["wing_eps"], lids)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
         cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_t))
         loss = lm + cfg["conf_weight"] * cl
@@ -373,7 +408,7 @@ def main(argv: list[str] | None = None) -> int:
             window, window_t, window_n = [], time.perf_counter(), 0
         now = time.perf_counter()
         if now - t_eval >= cfg["eval_every_s"]:
-            m = evaluate(net, val)
+            m = evaluate(net, val, task)
             print("val " + "  ".join(f"{k} {v:.4f}" for k, v in m.items()), flush=True)
             t_eval = now
         if now - t_ckpt >= cfg["ckpt_every_s"]:
@@ -387,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"data: {len(train['images'])} training samples ({len(train_shards) - before} new shards)", flush=True)
             t_reload = now
 
-    metrics = evaluate(net, val)
+    metrics = evaluate(net, val, task)
     print("final val " + "  ".join(f"{k} {v:.4f}" for k, v in metrics.items()), flush=True)
     checkpoint(metrics)
     print(f"saved {ckpt_path} (step {step}, {elapsed / 60:.1f} min, {seen / len(train['images']):.2f} epochs)", flush=True)
