@@ -1,4 +1,5 @@
-"""The shipped landmark model's cost per face in onnxruntime on one thread (docs/model.md quotes it).
+"""The shipped landmark model's cost per face in onnxruntime on one thread, with and without the eye
+stage (docs/model.md quotes them).
 
 ``make bench`` times them; ``make test`` runs each once."""
 
@@ -37,3 +38,18 @@ def test_bench_model_predict_640x480(benchmark, model):
     frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     result = benchmark(lambda: model.predict(frame, (320.0, 240.0), 200.0, 5.0))
     assert result.points.shape == (68, 2)
+
+
+@pytest.fixture(scope="module")
+def face_only():
+    try:
+        return LandmarkModel.load(default_model_path(), threads=1, eyes=False)
+    except ModelUnavailable as e:
+        pytest.skip(f"no packaged model: {e.reason}")
+
+
+def test_bench_model_predict_640x480_face_only(benchmark, face_only):
+    """The same without the eye stage: the difference is what re-reading both eyes costs."""
+    frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    result = benchmark(lambda: face_only.predict(frame, (320.0, 240.0), 200.0, 5.0))
+    assert result.points.shape == (68, 2) and face_only.eyes is None
