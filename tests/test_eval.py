@@ -88,3 +88,12 @@ def test_read_set_checks_shapes(tmp_path):
 def test_eval_command_reports_a_missing_set(tmp_path, capsys):
     assert main(["eval", str(tmp_path / "nope")]) == 2
     assert "annotations.jsonl" in capsys.readouterr().err
+
+
+def test_closed_vs_open_separation_auc():
+    from facemocap.tools.evaluate import _separation
+    peer = np.array([0.15] * 20 + [0.01] * 5)                 # five frames the peer calls closed
+    assert _separation(peer * 2 + 1, peer)["closed_vs_open_auc"] == 1.0      # ours follows it
+    assert _separation(-peer, peer)["closed_vs_open_auc"] == 0.0             # ours inverted
+    assert _separation(np.full(25, 0.3), peer)["closed_vs_open_auc"] == 0.5  # ours flat: chance
+    assert _separation(peer, peer)["peer_closed_frames"] == 5

@@ -54,7 +54,9 @@ def _eval_video(args) -> int:
           f"peer in {result['peer_found']}, compared {result['compared']}")
     for k, m in result["measures"].items():
         print(f"  {k:12s} correlation {m['correlation']:+.3f}   median ours {m['ours_median']:.3f} / peer "
-              f"{m['peer_median']:.3f}   5th pct ours {m['ours_p5']:.3f} / peer {m['peer_p5']:.3f}")
+              f"{m['peer_median']:.3f}   5th pct ours {m['ours_p5']:.3f} / peer {m['peer_p5']:.3f}"
+              + (f"   peer-closed frames {m['peer_closed_frames']}, separated AUC {m['closed_vs_open_auc']:.3f}"
+                 if "closed_vs_open_auc" in m else ""))
     if "nme_vs_peer_median" in result:
         print(f"  landmark distance to the peer: median {result['nme_vs_peer_median'] * 100:.2f}% of eye-corner distance")
     return 0

@@ -226,13 +226,28 @@ def compare_video(video: Path, reference: Path, model_path: Path | None = None, 
         result["measures"][k] = {"correlation": corr, "ours_median": float(np.median(x)) if x.size else float("nan"),
                                  "peer_median": float(np.median(y)) if y.size else float("nan"),
                                  "ours_p5": float(np.percentile(x, 5)) if x.size else float("nan"),
-                                 "peer_p5": float(np.percentile(y, 5)) if y.size else float("nan")}
+                                 "peer_p5": float(np.percentile(y, 5)) if y.size else float("nan"),
+                                 **_separation(x, y)}
     if both.any():   # landmark distance to the peer, per frame, over its outer-eye-corner distance
         d = [float(point_errors(o, t).mean()) for o, t, k in zip(ours, theirs, both) if k]
         result["nme_vs_peer_median"] = float(np.median(d))
     result["series"] = {"ours": {k: [None if np.isnan(v) else round(float(v), 4) for v in a[k]] for k in VIDEO_MEASURES},
                         "peer": {k: [None if np.isnan(v) else round(float(v), 4) for v in b[k]] for k in VIDEO_MEASURES}}
     return result
+
+
+def _separation(ours: np.ndarray, peer: np.ndarray) -> dict:
+    """Does our measure separate the frames the peer calls closed from those it calls open? Closed:
+    the peer's value below half its median (a blink or wink); open: above it. ROC AUC of our measure
+    (1 = every closed frame below every open one, 0.5 = chance)."""
+    if ours.size < 3:
+        return {}
+    closed = peer < 0.5 * np.median(peer)
+    if not closed.any() or closed.all():
+        return {"peer_closed_frames": int(closed.sum())}
+    lo, hi = ours[closed], ours[~closed]
+    auc = float((lo[:, None] < hi[None, :]).mean() + 0.5 * (lo[:, None] == hi[None, :]).mean())
+    return {"peer_closed_frames": int(closed.sum()), "closed_vs_open_auc": auc}
 
 
 # ----------------------------------------------------------------------------- synthetic validation
