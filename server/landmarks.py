@@ -122,6 +122,20 @@ def _patch(image: np.ndarray, m: np.ndarray, size: int, channels: str) -> np.nda
     return patch
 
 
+# The eye stage is trusted only where it stays an eye near the face model's: its crops were trained
+# with the face model's typical error (0.12 eye widths of shift), so corners that move further, or an
+# opening wider than any eye (wide open is ~0.5 of the corner distance), mean the crop was not an eye
+# (a bad track, an occluder): the face model's eye points are kept then.
+MAX_CORNER_MOVE, MAX_OPENING = 0.4, 0.75
+
+
+def _plausible_eye(eye: np.ndarray, face_eye: np.ndarray) -> bool:
+    width = max(float(np.hypot(*(face_eye[3] - face_eye[0]))), 1e-6)
+    moved = max(np.hypot(*(eye[0] - face_eye[0])), np.hypot(*(eye[3] - face_eye[3]))) / width
+    opening = (np.hypot(*(eye[1] - eye[5])) + np.hypot(*(eye[2] - eye[4]))) / 2 / width
+    return bool(moved <= MAX_CORNER_MOVE and opening <= MAX_OPENING)
+
+
 class EyeModel:
     """The eye stage: six points per eye from an eye crop of the full image (the right eye mirrored
     into the left eye's layout, ``facemocap.server.crop.EYE_MIRROR``), both eyes in one batch."""
@@ -151,7 +165,9 @@ class EyeModel:
             p = eye.astype(np.float64) * s
             if mirrored:
                 p = p[EYE_MIRROR]
-            out[EYE_POINTS[side]] = from_crop(p, m)
+            p = from_crop(p, m)
+            if _plausible_eye(p, points[EYE_POINTS[side]]):
+                out[EYE_POINTS[side]] = p
         return out
 
 
@@ -174,7 +190,8 @@ class LandmarkModel:
         """Load the packaged model (or ``path``); raises ModelUnavailable with the reason.
 
         ``eyes``: True = the packaged eye model if it is there (without it the face model's own eye
-        points are used, and a warning says so), False = none, or a path (which must load).
+        points are used, and a warning says so; never behind a placeholder face model), False = none,
+        or a path (which must load).
         """
         path = Path(path) if path is not None else default_model_path()
         if not path.is_file():
@@ -182,7 +199,9 @@ class LandmarkModel:
         session, meta = _session(path, threads)
         info = _info_from_metadata(str(path), meta)
         eye_model = None
-        if eyes is True:
+        if eyes is True and info.placeholder:
+            pass    # the eye crops come from the face model's eye points: a placeholder's are not on the eyes
+        elif eyes is True:
             try:
                 eye_model = EyeModel.load(None, threads)
             except ModelUnavailable as e:

@@ -27,7 +27,7 @@ def test_metadata_is_read_from_the_file_not_hard_coded(tmp_path):
 
 
 def test_points_come_back_in_image_pixels_through_the_crop_transform(placeholder):
-    m = LandmarkModel.load(placeholder)
+    m = LandmarkModel.load(placeholder, eyes=False)     # the face model's own mapping (eye stage: test_training_smoke)
     image = np.full((480, 640, 3), 128, np.uint8)
     center, size, angle = (300.0, 200.0), 180.0, 20.0
     r = m.predict(image, center, size, angle)
