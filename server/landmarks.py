@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.resources
 import logging
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -130,10 +131,11 @@ MAX_CORNER_MOVE, MAX_OPENING = 0.4, 0.75
 
 
 def _plausible_eye(eye: np.ndarray, face_eye: np.ndarray) -> bool:
-    width = max(float(np.hypot(*(face_eye[3] - face_eye[0]))), 1e-6)
-    moved = max(np.hypot(*(eye[0] - face_eye[0])), np.hypot(*(eye[3] - face_eye[3]))) / width
-    opening = (np.hypot(*(eye[1] - eye[5])) + np.hypot(*(eye[2] - eye[4]))) / 2 / width
-    return bool(moved <= MAX_CORNER_MOVE and opening <= MAX_OPENING)
+    (a0, a1, a2, a3, a4, a5), (f0, _, _, f3, _, _) = eye.tolist(), face_eye.tolist()   # 12 floats: math is faster
+    width = max(math.dist(f0, f3), 1e-6)
+    moved = max(math.dist(a0, f0), math.dist(a3, f3)) / width
+    opening = (math.dist(a1, a5) + math.dist(a2, a4)) / 2 / width
+    return moved <= MAX_CORNER_MOVE and opening <= MAX_OPENING
 
 
 class EyeModel:

@@ -48,7 +48,8 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
     Default: 2 after a detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py,
-    300 faces; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%).
+    300 faces, model v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box
+    6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
