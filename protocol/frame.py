@@ -54,8 +54,8 @@ class Pose:
 
     def to_wire(self) -> bytes:
         """14 float64 little-endian: rvec, quaternion (w, x, y, z), Euler, translation, reprojection error."""
-        return (_f64_bytes(self.rvec) + _POSE_MIDDLE.pack(*self.quaternion, *self.euler_deg)
-                + _f64_bytes(self.translation) + _F64_ONE.pack(self.reprojection_error))
+        return _POSE.pack(*_floats(self.rvec), *self.quaternion, *self.euler_deg, *_floats(self.translation),
+                          self.reprojection_error)
 
     @classmethod
     def from_wire(cls, b: bytes) -> "Pose":
@@ -66,15 +66,11 @@ class Pose:
 
 
 _POSE = struct.Struct("<14d")
-_POSE_MIDDLE, _F64_ONE = struct.Struct("<7d"), struct.Struct("<d")
-_F64 = np.dtype("<f8")
 
 
-def _f64_bytes(v) -> bytes:
-    """A 3-vector's 24 bytes (float64 LE): the array's own buffer when it already is one."""
-    if type(v) is not np.ndarray or v.dtype != _F64 or v.shape != (3,):
-        v = np.asarray(v, _F64).reshape(3)
-    return v.tobytes()
+def _floats(v) -> list:
+    """A vector's numbers for struct (tolist: one C call for an array; struct checks the count)."""
+    return v.ravel().tolist() if type(v) is np.ndarray else list(v)
 
 
 @dataclass
