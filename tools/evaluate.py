@@ -114,6 +114,22 @@ def plot_ced(curves: dict[str, list[float]], path: Path, limit: float = 0.15, si
         raise OSError(f"cannot write {path}")
 
 
+def write_set(out: Path, faces) -> int:
+    """Write a set in read_set's format: ``faces`` yields (id, file stem, BGR image, (68, 2) points,
+    extra row keys); each image goes to images/STEM.png, its row (points, tight box, extras) to
+    annotations.jsonl."""
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for face_id, stem, image, points, extra in faces:
+        pts = np.asarray(points, np.float64)
+        cv2.imwrite(str(out / "images" / f"{stem}.png"), image)
+        rows.append({"id": face_id, "image": f"images/{stem}.png", "points": pts.round(3).tolist(),
+                     "box": [*pts.min(0).round(3).tolist(), *pts.max(0).round(3).tolist()], **extra})
+    with open(out / "annotations.jsonl", "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in rows)
+    return len(rows)
+
+
 def read_set(set_dir: Path) -> list[dict]:
     """Rows of SET_DIR/annotations.jsonl (id, image, points, box), with checks."""
     ann = set_dir / "annotations.jsonl"

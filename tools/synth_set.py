@@ -12,11 +12,9 @@ with exact labels, read by the same ``facemocap eval``:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 SIZE = 320            # image side, px
@@ -24,12 +22,11 @@ CONTEXT = 2.2         # image side / tight landmark box side
 SEED = 1_000_003      # not a training seed (render_dataset uses small integers)
 
 
-def build(out: Path, count: int, seed: int = SEED) -> int:
+def faces(count: int, seed: int = SEED):
+    """(id, file stem, image, points, extra) of ``count`` held-out renders framed like the AFW set."""
     from facemocap.server.crop import box_of
     from facemocap.synth import render, sample_face
 
-    (out / "images").mkdir(parents=True, exist_ok=True)
-    rows = []
     for i in range(count):
         rng = np.random.default_rng([seed, i])
         params = sample_face(rng)
@@ -37,17 +34,16 @@ def build(out: Path, count: int, seed: int = SEED) -> int:
         _, pts, _ = render(params, width=64, height=64, face_px=20, rng=np.random.default_rng([seed, i, 1]))
         x0, y0, x1, y1 = box_of(pts)
         face_px = SIZE / CONTEXT * (x1 - x0) / max(x1 - x0, y1 - y0)
-        img, pts, info = render(params, width=SIZE, height=SIZE, face_px=face_px, rng=rng)
+        img, pts, _ = render(params, width=SIZE, height=SIZE, face_px=face_px, rng=rng)
         name = f"synth-{i:05d}"
-        cv2.imwrite(str(out / "images" / f"{name}.png"), img)
-        pts = np.asarray(pts, np.float64)
-        rows.append({"id": name, "image": f"images/{name}.png", "points": pts.round(3).tolist(),
-                     "box": [*pts.min(0).round(3).tolist(), *pts.max(0).round(3).tolist()],
-                     "yaw": round(float(params.yaw), 1), "source": f"facemocap.synth, seed [{seed}, {i}]",
-                     "license_note": "rendered by facemocap (MIT)"})
-    with open(out / "annotations.jsonl", "w") as f:
-        f.writelines(json.dumps(r) + "\n" for r in rows)
-    return len(rows)
+        yield name, name, img, pts, {"yaw": round(float(params.yaw), 1),
+                                     "source": f"facemocap.synth, seed [{seed}, {i}]",
+                                     "license_note": "rendered by facemocap (MIT)"}
+
+
+def build(out: Path, count: int, seed: int = SEED) -> int:
+    from facemocap.tools.evaluate import write_set
+    return write_set(out, faces(count, seed))
 
 
 def main(argv: list[str] | None = None) -> int:
