@@ -147,14 +147,16 @@ class _NamedFloats:
     def __init__(self, names: list[str], missing: float):
         self.names, self.missing = list(names), missing
         self.struct = struct.Struct(f"<{len(self.names)}f")
-        self._all = operator.itemgetter(*self.names) if len(self.names) > 1 else None
+        # every name's value in one C call (itemgetter of one name returns the value, not a tuple)
+        getter = operator.itemgetter(*self.names) if self.names else (lambda d: ())
+        self._all = getter if len(self.names) != 1 else (lambda d: (getter(d),))
 
     def pack(self, values: dict[str, float]) -> bytes | None:
         if not values:
             return None
         try:
-            return self.struct.pack(*self._all(values))       # every name present: one C call
-        except (KeyError, TypeError):
+            return self.struct.pack(*self._all(values))
+        except KeyError:                                      # a name without a value: the missing marker
             get, missing = values.get, self.missing
             return self.struct.pack(*[get(n, missing) for n in self.names])
 
