@@ -67,10 +67,10 @@ def default_model_path(name: str = "landmarks.onnx") -> Path:
     return Path(str(importlib.resources.files("facemocap") / "models" / name))
 
 
-def _session(path: Path, threads: int):
+def _session(path: Path, threads: int, what: str):
     """(onnxruntime session, its metadata) for a model file; ModelUnavailable with the reason."""
     if not path.is_file():
-        raise ModelUnavailable(f"no model at {path}")
+        raise ModelUnavailable(f"no {what} at {path}")
     try:
         import onnxruntime as ort
     except Exception as e:  # noqa: BLE001 - a broken install must degrade, not crash
@@ -113,14 +113,16 @@ def _info_from_metadata(path: str, meta: dict[str, str], order: str = "ibug68") 
     return info
 
 
-def _patch(image: np.ndarray, m: np.ndarray, size: int, channels: str) -> np.ndarray:
-    """The crop in the model's channels (cut first, then converted: a 80 px patch, not the whole frame)."""
-    patch = crop(image, m, size)
-    if channels == "gray" and patch.ndim == 3:
-        return cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
-    if channels == "bgr" and patch.ndim == 2:
-        return cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
-    return patch
+def _model_input(image: np.ndarray, m: np.ndarray, info: ModelInfo) -> np.ndarray:
+    """One crop as the model reads it: cut (then converted to its channels: a small patch, not the
+    whole frame) and normalised, (S, S) for gray or (3, S, S) for bgr, float32."""
+    patch = crop(image, m, info.input_size)
+    if info.channels == "gray" and patch.ndim == 3:
+        patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
+    elif info.channels == "bgr" and patch.ndim == 2:
+        patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
+    x = (patch.astype(np.float32) * (1.0 / 255.0) - info.mean) * (1.0 / info.std)
+    return x if x.ndim == 2 else x.transpose(2, 0, 1)
 
 
 # The eye stage is trusted only where it stays an eye near the face model's: its crops were trained
@@ -149,7 +151,7 @@ class EyeModel:
     @classmethod
     def load(cls, path: str | Path | None = None, threads: int = 1) -> "EyeModel":
         path = Path(path) if path is not None else default_model_path("eyes.onnx")
-        session, meta = _session(path, threads)
+        session, meta = _session(path, threads, "eye model")
         return cls(session, _info_from_metadata(str(path), meta, order="eye6"))
 
     def refine(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -159,10 +161,10 @@ class EyeModel:
         for side, mirrored in (("left", False), ("right", True)):
             m = eye_crop_matrix(*crop_for_eye(points[EYE_POINTS[side]].astype(np.float64), self.info.crop_scale),
                                 s, mirrored)
-            batch.append(_patch(image, m, s, "gray"))
+            x = _model_input(image, m, self.info)
+            batch.append(x[None] if x.ndim == 2 else x)
             matrices.append((side, mirrored, m))
-        x = (np.stack(batch).astype(np.float32) * (1.0 / 255.0) - self.info.mean) * (1.0 / self.info.std)
-        eyes = self._session.run(["landmarks"], {self._input: x[:, None]})[0].reshape(2, 6, 2)
+        eyes = self._session.run(["landmarks"], {self._input: np.stack(batch)})[0].reshape(2, 6, 2)
         for (side, mirrored, m), eye in zip(matrices, eyes):
             p = eye.astype(np.float64) * s
             if mirrored:
@@ -196,9 +198,7 @@ class LandmarkModel:
         or a path (which must load).
         """
         path = Path(path) if path is not None else default_model_path()
-        if not path.is_file():
-            raise ModelUnavailable(f"no landmark model at {path}")
-        session, meta = _session(path, threads)
+        session, meta = _session(path, threads, "landmark model")
         info = _info_from_metadata(str(path), meta)
         eye_model = None
         if eyes is True and info.placeholder:
@@ -230,9 +230,8 @@ class LandmarkModel:
         """The model's input tensor (1, C, S, S) for one crop, and the crop matrix."""
         s = self.info.input_size
         m = crop_matrix(center, size, angle, s)
-        patch = _patch(image, m, s, self.info.channels).astype(np.float32)
-        patch = (patch * (1.0 / 255.0) - self.info.mean) * (1.0 / self.info.std)
-        tensor = patch[None, None] if patch.ndim == 2 else patch.transpose(2, 0, 1)[None]
+        x = _model_input(image, m, self.info)
+        tensor = x[None, None] if x.ndim == 2 else x[None]
         return np.ascontiguousarray(tensor), m
 
     def predict(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float = 0.0) -> LandmarkResult:
