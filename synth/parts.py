@@ -486,14 +486,16 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
                  turn: np.ndarray | None = None, pivot: np.ndarray | None = None,
                  project=None, size: tuple[int, int] | None = None) -> list[Samples]:
     """Neck (an elliptic cylinder from inside the head down) and a chest with sloping shoulders,
-    front halves only, down to y_max. `turn` rotates the body about `pivot` within head
+    front halves only, down to y_max. look.neck_length lowers the collar and shoulders: real photos
+    show skin below the chin, and a collar right under it taught v0.2.0 to put the chin at the
+    collar (docs/model.md). `turn` rotates the body about `pivot` within head
     coordinates, so that the body follows only part of the head's rotation. With `project`
     (head coords -> pixels) and the image `size`, only the part inside the image is sampled."""
     out = []
     y0, y1 = 0.85, min(y_max, 5.0)
     if y1 <= y0:
         return out
-    nw = look.neck_width
+    nw, drop = look.neck_width, look.neck_length
     skin = np.asarray(look.skin, np.float32) * 0.95
     shirt = np.asarray(look.shirt_color, np.float32)
     arc = np.radians(110)
@@ -527,16 +529,17 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
         return p, v, phi
 
     parts = []
-    g = grid(0.5 * nw, 0.47, 0.33, y0, min(y1, 2.2), lambda v, phi: v + 0 * phi, True)
+    g = grid(0.58 * nw, 0.47, 0.33, y0, min(y1, 2.2 + drop), lambda v, phi: v + 0 * phi, True)
     if g is not None:
         p, v, phi = g
-        collar = smoothstep(1.55, 1.6, v + 0.2 * np.cos(phi * 1.9 / arc) ** 2)
+        collar = smoothstep(1.55 + drop, 1.6 + drop, v + 0.2 * np.cos(phi * 1.9 / arc) ** 2)
         col = skin * (1 - collar[..., None]) + shirt * collar[..., None]
-        col = col * (0.72 + 0.28 * smoothstep(0.9, 1.4, v))[..., None]          # under-jaw shadow
+        shade = look.neck_shadow                                                 # under-jaw shadow
+        col = col * (1 - shade + shade * smoothstep(0.9, 1.4, v))[..., None]
         parts.append((p, np.broadcast_to(col, p.shape), True))
-    if y1 > 1.8:
+    if y1 > 1.8 + drop:
         # Chest: shoulders slope down from the collar, then a wide cylinder.
-        g = grid(1.7, 0.6, 0.45, 0.0, y1 - 1.8, lambda v, phi: 1.8 + 0.45 * np.sin(phi) ** 2 + v, False)
+        g = grid(1.7, 0.6, 0.45, 0.0, y1 - 1.8 - drop, lambda v, phi: 1.8 + drop + 0.45 * np.sin(phi) ** 2 + v, False)
         if g is not None:
             p, v, phi = g
             col = shirt * (0.85 + 0.15 * np.cos(phi * 1.9 / arc))[..., None]

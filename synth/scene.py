@@ -47,6 +47,8 @@ class Look:
     teeth_show: float = 1.0
     mouth_color: tuple = (0.10, 0.10, 0.30)
     neck_width: float = 1.0
+    neck_length: float = 0.6                 # bare neck between the chin and the collar, beyond 0.2 U
+    neck_shadow: float = 0.3                 # how much darker the neck is right under the jaw
     shirt_color: tuple = (0.5, 0.3, 0.2)
 
 
@@ -301,7 +303,8 @@ def sample_expression(rng: np.random.Generator) -> Expression:
         brows.append(float(np.clip(b + (_n(rng, 0.3) if rng.random() < 0.2 else _n(rng, 0.05)), -1, 1)))
     return Expression(
         eye_open_left=float(np.clip(left, 0, 1.4)), eye_open_right=float(np.clip(right, 0, 1.4)),
-        jaw_open=jaw, lip_part=float(rng.uniform(0, 1)) if rng.random() < 0.2 else 0.0,
+        # Broad real smiles usually part the lips over the teeth.
+        jaw_open=jaw, lip_part=float(rng.uniform(0.3, 1)) if rng.random() < (0.65 if smile > 0.5 else 0.2) else 0.0,
         smile=smile, smile_asym=_n(rng, 0.15, -2, 2), pucker=float(rng.uniform(0.3, 1)) if rng.random() < 0.12 else 0.0,
         brow_left=brows[0], brow_right=brows[1], brow_frown=float(rng.uniform(0.2, 1)) if rng.random() < 0.2 else 0.0,
         gaze_yaw=_n(rng, 12), gaze_pitch=_n(rng, 8))
@@ -331,7 +334,9 @@ def sample_look(rng: np.random.Generator) -> Look:
         iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
         iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
         teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
-        shirt_color=tuple(rng.uniform(0.05, 0.9, 3)))
+        shirt_color=tuple(rng.uniform(0.05, 0.9, 3)),
+        # Real necks show 0.5-1.5 U of skin below the chin, in a shadow of varying depth.
+        neck_length=float(rng.uniform(0.0, 1.2)), neck_shadow=float(rng.uniform(0.1, 0.6)))
 
 
 def sample_face(rng: np.random.Generator) -> FaceParams:
