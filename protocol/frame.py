@@ -11,8 +11,9 @@ and the codec maps positions to names.
 from __future__ import annotations
 
 import operator
+import re
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Annotated, Any
 
 import msgspec
@@ -54,8 +55,12 @@ class Pose:
 
     def to_wire(self) -> bytes:
         """14 float64 little-endian: rvec, quaternion (w, x, y, z), Euler, translation, reprojection error."""
-        return _POSE.pack(*_floats(self.rvec), *self.quaternion, *self.euler_deg, *_floats(self.translation),
-                          self.reprojection_error)
+        try:     # the usual (3,) arrays: tolist is one C call each
+            return _POSE.pack(*self.rvec.tolist(), *self.quaternion, *self.euler_deg, *self.translation.tolist(),
+                              self.reprojection_error)
+        except (AttributeError, struct.error):      # lists, tuples, (3, 1) arrays; struct checks the count
+            return _POSE.pack(*_floats(self.rvec), *self.quaternion, *self.euler_deg, *_floats(self.translation),
+                              self.reprojection_error)
 
     @classmethod
     def from_wire(cls, b: bytes) -> "Pose":
@@ -100,12 +105,13 @@ class Frame:
 
 _F32 = np.dtype("<f4")
 _NAN = float("nan")
+_LANDMARKS_SHAPE, _CONFIDENCE_SHAPE = (N_LANDMARKS, 2), (N_LANDMARKS,)
 
 
 def _f32_bytes(a: np.ndarray | None, shape: tuple[int, ...]) -> bytes | None:
     if a is None:
         return None
-    if type(a) is not np.ndarray or a.dtype != _F32:
+    if type(a) is not np.ndarray or a.dtype is not _F32:    # numpy keeps one float32 dtype object
         a = np.ascontiguousarray(a, dtype=_F32)
     if a.shape != shape:
         raise ValueError(f"expected shape {shape}, got {a.shape}")
@@ -133,9 +139,9 @@ class _Wire(msgspec.Struct, array_like=True):
     landmarks: Annotated[bytes, _exactly(4 * 2 * N_LANDMARKS)] | None = None
     confidence: Annotated[bytes, _exactly(4 * N_LANDMARKS)] | None = None
     pose: Annotated[bytes, _exactly(14 * 8)] | None = None
-    features: bytes | None = None        # lengths of these two depend on the names: FrameCodec checks them
+    features: bytes | None = None        # lengths of these two depend on the names: each FrameCodec
     events: list[str] | None = None
-    timings: bytes | None = None
+    timings: bytes | None = None         # ... decodes into a subclass that fixes them (_wire_type)
     ground_truth: dict[str, Any] | None = None
     preview: bytes | None = None
 
@@ -166,7 +172,9 @@ class _NamedFloats:
 
 class _FromWire:
     """A field of a decoded frame that is built from its (already validated) wire value on first
-    access and then kept: a subscriber that reads only the pose never pays for the feature map."""
+    access and then kept in the instance (like functools.cached_property: a non-data descriptor, so
+    later reads and writes go straight to the instance dict): a subscriber that reads only the pose
+    never pays for the feature map."""
 
     def __init__(self, wire_name: str, build):
         self.wire_name, self.build = wire_name, build
@@ -178,23 +186,47 @@ class _FromWire:
         if frame is None:
             return self
         d = frame.__dict__
-        if self.name not in d:
-            d[self.name] = self.build(d["_codec"], getattr(d["_wire"], self.wire_name))
-        return d[self.name]
+        v = d[self.name] = self.build(d["_codec"], getattr(d["_wire"], self.wire_name))
+        return v
 
-    def __set__(self, frame, value) -> None:
-        frame.__dict__[self.name] = value
+
+def _scalar(wire_name: str) -> property:
+    """A scalar field of a decoded frame, kept in its wire struct: read by a C-level attrgetter (no
+    copy when decoding, no Python call when reading), written back to the struct."""
+    return property(operator.attrgetter("_wire." + wire_name), lambda f, v: setattr(f._wire, wire_name, v))
 
 
 class _DecodedFrame(Frame):
-    """What ``FrameCodec.from_wire`` returns: a ``Frame`` whose every field was checked on arrival,
-    with the arrays, the pose and the name -> value maps built lazily (``_FromWire``)."""
+    """What ``FrameCodec.from_wire`` returns: a ``Frame`` whose every field was checked on arrival
+    (by msgspec, against ``_Wire``). Scalars are read from the wire struct; the arrays, the pose and
+    the name -> value maps are built when first used (``_FromWire``). Copying, pickling or
+    ``dataclasses.replace`` give a plain ``Frame``."""
 
+    frame_id = _scalar("frame_id")
+    t_capture_ns = _scalar("t_capture_ns")
+    t_processed_ns = _scalar("t_processed_ns")
+    t_published_ns = _scalar("t_published_ns")
+    face = _scalar("face")
+    image_size = _scalar("image_size")
+    box = _scalar("box")
+    face_confidence = _scalar("face_confidence")
+    events = _scalar("events")
+    ground_truth = _scalar("ground_truth")
+    preview_jpeg = _scalar("preview")
     landmarks = _FromWire("landmarks", lambda c, b: None if b is None else np.frombuffer(b, _F32).reshape(N_LANDMARKS, 2))
     confidence = _FromWire("confidence", lambda c, b: None if b is None else np.frombuffer(b, _F32))
     pose = _FromWire("pose", lambda c, b: None if b is None else Pose.from_wire(b))
     features = _FromWire("features", lambda c, b: c._features.unpack(b))
     timings_ms = _FromWire("timings", lambda c, b: c._timings.unpack(b))
+
+    def __new__(cls, *args, **kwargs):       # a dataclass constructor call (replace) makes a plain Frame
+        return Frame(*args, **kwargs)
+
+    def __reduce__(self):                    # copy and pickle: a plain Frame with the same values
+        return Frame, tuple(getattr(self, f.name) for f in fields(Frame))
+
+
+_new_decoded = object.__new__
 
 
 def _numpy_to_python(obj: Any) -> Any:
@@ -204,9 +236,24 @@ def _numpy_to_python(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__} in a frame")
 
 
-def pack_wire(wire: list[Any]) -> bytes:
-    """msgpack bytes of a frame array (msgspec's encoder: ~4x faster than msgpack.packb here)."""
-    return msgspec.msgpack.encode(wire, enc_hook=_numpy_to_python)
+# msgpack bytes of a frame array: msgspec's encoder (~4x faster than msgpack.packb here) and
+# decoder, made once (reused instances skip the per-call set-up of the module functions).
+pack_wire = msgspec.msgpack.Encoder(enc_hook=_numpy_to_python).encode
+
+
+def _wire_type(n_features: int, n_stages: int) -> type[_Wire]:
+    """_Wire with the byte lengths of one schema's features and timings, so msgspec checks them too
+    (a redefined field keeps its position)."""
+    f32s = lambda n: Annotated[bytes, _exactly(4 * n)] | None
+    return type("_Wire", (_Wire,), {"__annotations__": {"features": f32s(n_features), "timings": f32s(n_stages)},
+                                    "features": None, "timings": None})
+
+
+def _bad_frame(e: msgspec.DecodeError) -> ValueError:
+    """msgspec names the position (`$[12]`); say which field that is."""
+    m = re.search(r"\$\[(\d+)\]", str(e))
+    name = FIELD_NAMES[int(m.group(1))] if m and int(m.group(1)) < N_FIELDS else None
+    return ValueError(f"bad frame: {name + ': ' if name else ''}{e}")
 
 
 class FrameCodec:
@@ -217,13 +264,20 @@ class FrameCodec:
         self.stage_names = list(stage_names)
         self._features = _NamedFloats(self.feature_names, _NAN)     # NaN = not available
         self._timings = _NamedFloats(self.stage_names, 0.0)         # a stage that did not run took 0 ms
+        self._wire_type = _wire_type(len(self.feature_names), len(self.stage_names))
+        self._decode_wire = msgspec.msgpack.Decoder(self._wire_type).decode
 
     def to_wire(self, f: Frame) -> list[Any]:
-        # numpy scalars (an np.int64 id, np.float64 box corners) are converted by pack_wire's hook
+        lm, cf, pose = f.landmarks, f.confidence, f.pose
+        # numpy scalars (an np.int64 id, np.float64 box corners) are converted by pack_wire's hook;
+        # tuples go out as msgpack arrays. The arrays' usual case is tested inline (a call costs more).
         return [SCHEMA_VERSION, f.frame_id, f.t_capture_ns, f.t_processed_ns, f.t_published_ns, bool(f.face),
-                f.image_size, f.box, f.face_confidence,       # tuples go out as msgpack arrays
-                _f32_bytes(f.landmarks, (N_LANDMARKS, 2)), _f32_bytes(f.confidence, (N_LANDMARKS,)),
-                None if f.pose is None else f.pose.to_wire(), self._features.pack(f.features), list(f.events),
+                f.image_size, f.box, f.face_confidence,
+                lm.tobytes() if type(lm) is np.ndarray and lm.dtype is _F32 and lm.shape == _LANDMARKS_SHAPE
+                else _f32_bytes(lm, _LANDMARKS_SHAPE),
+                cf.tobytes() if type(cf) is np.ndarray and cf.dtype is _F32 and cf.shape == _CONFIDENCE_SHAPE
+                else _f32_bytes(cf, _CONFIDENCE_SHAPE),
+                None if pose is None else pose.to_wire(), self._features.pack(f.features), f.events,
                 self._timings.pack(f.timings_ms), f.ground_truth, f.preview_jpeg]
 
     def encode(self, f: Frame) -> bytes:
@@ -233,28 +287,24 @@ class FrameCodec:
         """A typed frame from a decoded msgpack array; ValueError names the first bad field."""
         try:
             # builtin_types: bytes arrive as bytes (msgpack bin); a str is an error, not base64
-            return self._frame(msgspec.convert(v, _Wire, builtin_types=(bytes,)))
+            return self._frame(msgspec.convert(v, self._wire_type, builtin_types=(bytes,)))
         except msgspec.ValidationError as e:
-            raise ValueError(f"bad frame: {e}") from None
+            raise _bad_frame(e) from None
 
     def decode(self, payload: bytes) -> Frame:
         """A typed frame from msgpack bytes (parsed and checked in one pass); ValueError if bad."""
         try:
-            return self._frame(msgspec.msgpack.decode(payload, type=_Wire))
+            return self._frame(self._decode_wire(payload))
         except msgspec.DecodeError as e:     # ValidationError is a DecodeError
-            raise ValueError(f"bad frame: {e}") from None
+            raise _bad_frame(e) from None
 
     def _frame(self, w: _Wire) -> Frame:
         if w.schema != SCHEMA_VERSION:
             raise ValueError(f"unsupported frame schema {w.schema!r}")
-        if w.features is not None and len(w.features) != self._features.struct.size:
-            raise ValueError(f"features: expected {self._features.struct.size} bytes of float32")
-        if w.timings is not None and len(w.timings) != self._timings.struct.size:
-            raise ValueError(f"timings: expected {self._timings.struct.size} bytes of float32")
-        f = _DecodedFrame.__new__(_DecodedFrame)
-        f.__dict__ = {"_codec": self, "_wire": w, "frame_id": w.frame_id, "t_capture_ns": w.t_capture_ns,
-                      "t_processed_ns": w.t_processed_ns, "t_published_ns": w.t_published_ns, "face": w.face,
-                      "image_size": w.image_size or (0, 0), "box": w.box, "face_confidence": w.face_confidence,
-                      "events": w.events or [], "ground_truth": w.ground_truth, "preview_jpeg": w.preview,
-                      "t_received_ns": 0}
+        if w.image_size is None:                 # not selected: the Frame defaults
+            w.image_size = (0, 0)
+        if w.events is None:
+            w.events = []
+        f = _new_decoded(_DecodedFrame)
+        f.__dict__ = {"_codec": self, "_wire": w, "t_received_ns": 0}
         return f

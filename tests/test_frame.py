@@ -73,3 +73,29 @@ def test_decoded_fields_can_be_replaced():
     g.landmarks = np.ones((68, 2), np.float32)
     assert g.features == {"a": 2.0} and g.landmarks[0, 0] == 1.0
     assert codec.decode(codec.encode(g)).features == {"a": 2.0}
+
+
+def test_decoded_frames_copy_pickle_and_replace_as_plain_frames():
+    import copy
+    import dataclasses
+    import pickle
+    codec = FrameCodec(["a"], ["s"])
+    f = Frame(frame_id=3, t_capture_ns=5, face=True, image_size=(64, 48), landmarks=np.ones((68, 2), np.float32),
+              features={"a": 1.0}, events=["blink"], timings_ms={"s": 2.0})
+    g = codec.decode(codec.encode(f))
+    g.frame_id, g.events = 4, ["wink_left"]                  # scalars are writable too
+    for h in (copy.copy(g), copy.deepcopy(g), pickle.loads(pickle.dumps(g)), dataclasses.replace(g, face=False)):
+        assert type(h) is Frame
+        assert (h.frame_id, h.image_size, h.events, h.features) == (4, (64, 48), ["wink_left"], {"a": 1.0})
+        np.testing.assert_array_equal(h.landmarks, f.landmarks)
+    assert dataclasses.replace(g, face=False).face is False and g.face is True
+    assert codec.decode(codec.encode(g)).frame_id == 4
+
+
+def test_a_bad_field_is_named_in_the_error():
+    import pytest
+    codec = FrameCodec(["a", "b"], ["s"])
+    with pytest.raises(ValueError, match="features"):
+        codec.from_wire(_wire(codec, p12=b"\0" * 4))
+    with pytest.raises(ValueError, match="landmarks"):
+        codec.from_wire(_wire(codec, p9=b"\0" * 8))
