@@ -2,7 +2,10 @@
 
 The frontal cascade runs first; only when it finds nothing, the profile cascade runs on the image
 and on its mirror (it knows one side only), which finds turned heads the frontal one misses.
-It runs only when the tracker has no face. Its parameters were chosen by measurement (docs/capture.md):
+It runs only when the tracker has no face. A caller can pass ``confirm`` (the pipeline runs the
+landmark model on the candidate and keeps it only if its face confidence says face): candidates the
+cascade finds but ``confirm`` rejects count as none, so the profile pass still runs behind a frontal
+false positive. Its parameters were chosen by measurement (docs/capture.md):
 the detection rate on the real frontal clips and the cost per frame. Its box is not the landmark box:
 ``crop_for_box`` maps it to the crop the landmark model expects, with offsets measured on renders.
 """
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -33,6 +37,8 @@ class DetectorOptions:
     min_face_fraction: float = 0.12   # smallest face, as a fraction of the image's shorter side
     equalize: str = "hist"        # "hist", "clahe" or "none"
     max_faces: int = 1
+    # With ``confirm``: how many candidates of each pass (largest first) it may try.
+    max_candidates: int = 3
 
 
 @dataclass
@@ -40,6 +46,7 @@ class Detection:
     box: tuple[float, float, float, float]   # x0, y0, x1, y1 in image pixels
     score: float                             # cascade neighbours (more = surer)
     kind: str = "frontal"                    # "frontal", "profile" or "profile_mirrored"
+    confirmation: Any = None                 # what ``detect``'s confirm returned for it
 
 
 # Haar box -> tight 68-point box (see docs/capture.md): the landmark box's centre relative to the Haar
@@ -79,8 +86,9 @@ class CascadeDetector:
             return self._clahe.apply(g)
         return g
 
-    def detect(self, image: np.ndarray) -> list[Detection]:
-        """Faces, largest first (at most ``max_faces``)."""
+    def detect(self, image: np.ndarray, confirm: Callable[[Detection], Any] | None = None) -> list[Detection]:
+        """Faces, largest first (at most ``max_faces``). With ``confirm``, only the candidates for which
+        it returns something other than None (kept in ``Detection.confirmation``)."""
         o = self.options
         h, w = image.shape[:2]
         scale = min(1.0, o.detect_width / float(w)) if o.detect_width else 1.0
@@ -88,13 +96,27 @@ class CascadeDetector:
                                                       interpolation=cv2.INTER_AREA)
         g = self.gray(small)
         min_side = max(16, int(o.min_face_fraction * min(g.shape[:2])))
-        found = self._run(self._cascade, g, min_side, scale, "frontal")
+        found = self._accept(self._run(self._cascade, g, min_side, scale, "frontal"), confirm)
         if not found and self._profile is not None and self._misses % max(1, o.profile_every) == 0:
-            found = (self._run(self._profile, g, min_side, scale, "profile")
-                     + self._run(self._profile, np.ascontiguousarray(g[:, ::-1]), min_side, scale, "profile_mirrored"))
+            found = self._accept(self._run(self._profile, g, min_side, scale, "profile")
+                                 + self._run(self._profile, np.ascontiguousarray(g[:, ::-1]), min_side, scale,
+                                             "profile_mirrored"), confirm)
         self._misses = 0 if found else self._misses + 1
+        return found
+
+    def _accept(self, found: list[Detection], confirm) -> list[Detection]:
         found.sort(key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]), reverse=True)
-        return found[: max(1, o.max_faces)]
+        n = max(1, self.options.max_faces)
+        if confirm is None:
+            return found[:n]
+        accepted = []
+        for d in found[: max(n, self.options.max_candidates)]:
+            d.confirmation = confirm(d)
+            if d.confirmation is not None:
+                accepted.append(d)
+                if len(accepted) == n:
+                    break
+        return accepted
 
     def _run(self, cascade, g: np.ndarray, min_side: int, scale: float, kind: str) -> list[Detection]:
         o = self.options

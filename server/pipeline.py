@@ -40,10 +40,25 @@ def crop_for_face_box(box: tuple[float, float, float, float], crop_scale: float)
     return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), 0.0
 
 
+def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float):
+    """A detector ``confirm`` callback: the landmark model's first pass on the candidate's crop, kept
+    only if its face confidence reaches ``threshold`` (the same test the tracker applies)."""
+    scale = model.info.crop_scale
+
+    def confirm(d):
+        result = model.predict(image, *crop_for_box(d.box, scale, d.kind))
+        return result if result.face_confidence >= threshold else None
+    return confirm
+
+
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
-                        refine: int | None = None) -> StillResult:
+                        refine: int | None = None, acquire_threshold: float = 0.5) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
+
+    A detection counts only if the model's face confidence on its crop reaches ``acquire_threshold``
+    (PipelineOptions' default; the tracker applies the same test): the largest confirmed frontal
+    candidate wins, else the largest confirmed profile one.
 
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
@@ -55,16 +70,14 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     scale = model.info.crop_scale
     box_given = box is not None
     if box is None:
-        detections = (detector or CascadeDetector()).detect(image)
+        detections = (detector or CascadeDetector()).detect(image, confirmed_by(model, image, acquire_threshold))
         if not detections:
             return StillResult(None, None)
-        box = detections[0].box
-        center, size, angle = crop_for_box(box, scale, detections[0].kind)
+        box, result = detections[0].box, detections[0].confirmation
     else:
-        center, size, angle = crop_for_face_box(box, scale)
+        result = model.predict(image, *crop_for_face_box(box, scale))
     if refine is None:
         refine = 1 if box_given else 2
-    result = model.predict(image, center, size, angle)
     for _ in range(max(0, refine)):
         center, size, angle = crop_for_points(result.points, scale)
         result = model.predict(image, center, size, angle)
@@ -230,9 +243,9 @@ class Pipeline:
         self.pose.reset()
         self.features.reset()
 
-    def _detect(self, image: np.ndarray, timings: dict):
+    def _detect(self, image: np.ndarray, timings: dict, confirm=None):
         t = self._clock()
-        found = self.detector.detect(image)
+        found = self.detector.detect(image, confirm)
         timings["detect"] += (self._clock() - t) / 1e6
         self.counters["detections"] += 1
         return found[0] if found else None
@@ -262,12 +275,13 @@ class Pipeline:
                 self._lose()
         timings["landmarks"] += (self._clock() - t) / 1e6
         if result is None:
-            found = self._detect(image, timings)
+            # the model's first pass on each candidate is its confirmation (timed as detection)
+            found = self._detect(image, timings, confirmed_by(model, image, o.acquire_threshold))
             if found is None:
                 return
             t = self._clock()
-            result = model.predict(image, *crop_for_box(found.box, scale, found.kind))
-            if o.refine_on_acquire and result.face_confidence >= o.acquire_threshold:
+            result = found.confirmation
+            if o.refine_on_acquire:
                 result = model.predict(image, *crop_for_points(result.points, scale))
             timings["landmarks"] += (self._clock() - t) / 1e6
             if result.face_confidence < o.acquire_threshold or not self._inside(result.points, w, h):

@@ -70,3 +70,32 @@ def test_largest_face_first_and_n_faces(shared_data):
     two = CascadeDetector(DetectorOptions(detect_width=400, max_faces=2)).detect(canvas)
     assert len(one) == 1 and one[0].box[2] <= 512 + 5          # the big face
     assert len(two) == 2 and two[1].box[0] >= 512              # then the small one
+
+
+@pytest.mark.shared
+def test_a_rejected_candidate_is_no_face_and_the_next_one_is_tried(shared_data):
+    a = video_frame(shared_data, "d3", 30)
+    b = cv2.resize(video_frame(shared_data, "d18", 100), (256, 256))
+    canvas = np.zeros((512, 800, 3), np.uint8)
+    canvas[:, :512] = a
+    canvas[128:384, 530:786] = b
+    tried = []
+
+    def small_faces_only(d):                     # stands in for the landmark model's confidence
+        tried.append(d.box)
+        return "ok" if d.box[0] >= 512 else None
+
+    found = CascadeDetector(DetectorOptions(detect_width=400)).detect(canvas, small_faces_only)
+    assert len(found) == 1 and found[0].box[0] >= 512 and found[0].confirmation == "ok"
+    assert tried[0][2] <= 512 + 5                # the big face was tried first, and rejected
+    det = CascadeDetector(DetectorOptions(detect_width=400, profile_every=1))
+    assert det.detect(canvas, lambda d: None) == [] and det._misses == 1   # nothing confirmed = a miss
+
+
+def test_confirm_is_offered_at_most_max_candidates_per_pass():
+    det = CascadeDetector(DetectorOptions(max_candidates=2))
+    boxes = [(0, 0, 10 + k, 10 + k) for k in range(5)]
+    from facemocap.server.detect import Detection
+    calls = []
+    out = det._accept([Detection(b, 1.0) for b in boxes], lambda d: calls.append(d.box))
+    assert out == [] and calls == [boxes[4], boxes[3]]       # largest first, two tries

@@ -40,7 +40,8 @@ def test_detected_face_gets_points_near_it(model, shared_data):
     cap = cv2.VideoCapture(str(shared_data / "videos" / "d18.mp4"))
     ok, frame = cap.read()
     cap.release()
-    r = landmarks_for_image(frame, model=model)
+    # the placeholder's confidence is no face test: accept any detection (confirmation: test_detect)
+    r = landmarks_for_image(frame, model=model, acquire_threshold=0.0)
     assert r.box is not None and r.points.shape == (68, 2)
     bx0, by0, bx1, by1 = r.box
     cx, cy = r.points.mean(axis=0)
