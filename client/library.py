@@ -722,7 +722,9 @@ class AsyncClient(_ConnectionFacts):
                     frame = _decode(codec, flow.take(call))
                     grant = flow.grant()
                     if grant and not call.done:
-                        self._write(self._core.proto.send_credit(call.stream_id, grant))
+                        # Written after this loop pass: the other subscriptions woken by the same
+                        # frame decode it first instead of waiting behind this send (tens of µs).
+                        asyncio.get_running_loop().call_soon(self._write, self._core.proto.send_credit(call.stream_id, grant))
                     yield frame
                 elif call.done:
                     if call.error is not None:

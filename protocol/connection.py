@@ -48,14 +48,18 @@ class Kind(int, Enum):
     GOAWAY = 10    # either way, stream 0: the sender is closing the connection
 
 
+# The members as module constants too: an Enum attribute lookup costs ~170 ns in Python 3.11, and
+# the parser compares kinds several times per frame (a kind added above must be added here).
+HELLO, WELCOME, REQUEST, DATA, END, CANCEL, CREDIT, PING, PONG, GOAWAY = Kind
+
 # Which kinds each side may receive, and whether they live on stream 0. Plain ints: an Enum member
 # hashes in Python code, and these are looked up for every frame.
 _KINDS = {k.value: k for k in Kind}
-_CONNECTION_KINDS = frozenset(int(k) for k in (Kind.HELLO, Kind.WELCOME, Kind.PING, Kind.PONG, Kind.GOAWAY))
-_SERVER_RECEIVES = frozenset(int(k) for k in (Kind.HELLO, Kind.REQUEST, Kind.CANCEL, Kind.CREDIT, Kind.PING,
-                                              Kind.PONG, Kind.GOAWAY))
-_CLIENT_RECEIVES = frozenset(int(k) for k in (Kind.WELCOME, Kind.DATA, Kind.END, Kind.PING, Kind.PONG,
-                                              Kind.GOAWAY))
+_CONNECTION_KINDS = frozenset(int(k) for k in (HELLO, WELCOME, PING, PONG, GOAWAY))
+_SERVER_RECEIVES = frozenset(int(k) for k in (HELLO, REQUEST, CANCEL, CREDIT, PING,
+                                              PONG, GOAWAY))
+_CLIENT_RECEIVES = frozenset(int(k) for k in (WELCOME, DATA, END, PING, PONG,
+                                              GOAWAY))
 
 
 @dataclass(frozen=True)
@@ -264,6 +268,7 @@ class Connection:
         self.last_stream_id = 0          # highest stream id opened (by the client)
         self.open_streams: set[int] = set()
         self._receives = _SERVER_RECEIVES if role is SERVER else _CLIENT_RECEIVES
+        self._first = HELLO if role is SERVER else WELCOME      # the peer's first frame
         self._buf = bytearray()
         self._pos = 0
         self._magic_ok = False
@@ -315,24 +320,26 @@ class Connection:
                 return self._at_boundary_need_data(n)
             self._pos += len(MAGIC)
             self._magic_ok = True
-        if self._available() < HEADER_SIZE:
-            return self._at_boundary_need_data(self._available())
-        kind_n, _flags, reserved, stream_id, length = HEADER.unpack_from(self._buf, self._pos)
+        buf, pos = self._buf, self._pos
+        if len(buf) - pos < HEADER_SIZE:
+            return self._at_boundary_need_data(len(buf) - pos)
+        kind_n, _flags, reserved, stream_id, length = HEADER.unpack_from(buf, pos)
         kind = self._check_header(kind_n, reserved, stream_id, length)
-        end = self._pos + HEADER_SIZE + length
-        if len(self._buf) < end:
+        end = pos + HEADER_SIZE + length
+        if len(buf) < end:
             if self._eof:
                 raise _Fail(StatusCode.DATA_LOSS,
-                            f"connection closed mid-frame ({len(self._buf) - self._pos} of {HEADER_SIZE + length} bytes)")
+                            f"connection closed mid-frame ({len(buf) - pos} of {HEADER_SIZE + length} bytes)")
             return NEED_DATA
-        payload = self._buf[self._pos + HEADER_SIZE:end]     # a bytearray copy; msgpack reads it as is
-        self._pos = end
-        if self._pos == len(self._buf):
-            self._buf.clear()
+        payload = buf[pos + HEADER_SIZE:end]     # a bytearray copy; msgpack reads it as is
+        if end == len(buf):
+            buf.clear()
             self._pos = 0
-        elif self._pos > 65536:
-            del self._buf[:self._pos]
+        elif end > 65536:
+            del buf[:end]
             self._pos = 0
+        else:
+            self._pos = end
         return self._event(kind, stream_id, payload)
 
     def _at_boundary_need_data(self, have: int) -> Any:
@@ -356,8 +363,8 @@ class Connection:
             raise _Fail(StatusCode.RESOURCE_EXHAUSTED, f"frame of {length} bytes exceeds the limit of {limit}")
         if kind_n not in self._receives:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"{kind.name} may not be sent to a {self.role.value}")
-        first = Kind.HELLO if self.role is SERVER else Kind.WELCOME
-        if not self._greeted and kind is not first and kind is not Kind.GOAWAY:
+        first = self._first
+        if not self._greeted and kind is not first and kind is not GOAWAY:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"expected {first.name} first, got {kind.name}")
         if self._greeted and kind is first:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"duplicate {kind.name}")
@@ -368,7 +375,7 @@ class Connection:
                         else f"{kind.name} needs a stream id other than 0")
         if stream_id > MAX_STREAM_ID:
             raise _Fail(StatusCode.INVALID_ARGUMENT, "stream id above 2^31-1")
-        if kind is Kind.REQUEST:
+        if kind is REQUEST:
             if stream_id <= self.last_stream_id:
                 raise _Fail(StatusCode.INVALID_ARGUMENT,
                             f"stream id {stream_id} not above the last one ({self.last_stream_id})")
@@ -377,7 +384,12 @@ class Connection:
         return kind
 
     def _event(self, kind: Kind, sid: int, payload: bytes) -> Any:
-        if kind is Kind.CANCEL:   # the only kind whose payload may be empty
+        if kind is DATA and payload:     # the hot one first
+            msg = _unpack(payload)
+            if sid not in self.open_streams:
+                return _SKIP   # we cancelled it; late data is dropped
+            return Data(sid, msg, len(payload))
+        if kind is CANCEL:   # the only kind whose payload may be empty
             if payload:
                 _unpack(payload)
             if sid in self.open_streams:
@@ -386,7 +398,7 @@ class Connection:
             return _SKIP   # already closed here: a race, not an error
         if not payload:
             raise _Fail(StatusCode.INVALID_ARGUMENT, f"{kind.name} needs a payload")
-        if kind is Kind.REQUEST:
+        if kind is REQUEST:
             self.last_stream_id = sid
             if len(payload) > self.limits.max_metadata_size:
                 return StreamError(sid, int(StatusCode.RESOURCE_EXHAUSTED),
@@ -408,12 +420,7 @@ class Connection:
                                    f"more than {self.limits.max_concurrent_streams} concurrent streams")
             self.open_streams.add(sid)
             return Request(sid, method, params, timeout, meta or {})
-        if kind is Kind.DATA:
-            msg = _unpack(payload)
-            if sid not in self.open_streams:
-                return _SKIP   # we cancelled it; late data is dropped
-            return Data(sid, msg, len(payload))
-        if kind is Kind.END:
+        if kind is END:
             v = _need_map(_unpack(payload), "END")
             code, message = v.get("code"), v.get("message", "")
             if not _is_int(code) or code < 0 or not isinstance(message, str):
@@ -422,30 +429,30 @@ class Connection:
                 return _SKIP
             self.open_streams.discard(sid)
             return End(sid, code, message, v.get("details"))
-        if kind is Kind.CREDIT:
+        if kind is CREDIT:
             n = _unpack(payload)
             if not _is_int(n) or not 0 < n <= MAX_STREAM_ID:
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "CREDIT payload must be a positive integer")
             if sid not in self.open_streams:
                 return _SKIP
             return Credit(sid, n)
-        if kind is Kind.PING:
+        if kind is PING:
             v = _unpack(payload)
             if not (isinstance(v, list) and len(v) >= 2 and all(_is_int(x) for x in v[:2])):
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "PING payload must be [id, t_sent_ns]")
             return Ping(v[0], v[1])
-        if kind is Kind.PONG:
+        if kind is PONG:
             v = _unpack(payload)
             if not (isinstance(v, list) and len(v) >= 4 and all(_is_int(x) for x in v[:4])):
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "PONG payload must be [id, t1, t2, t3]")
             return Pong(*v[:4])
-        if kind is Kind.GOAWAY:
+        if kind is GOAWAY:
             v = _need_map(_unpack(payload), "GOAWAY")
             code, message, last = v.get("code"), v.get("message", ""), v.get("last_stream_id", 0)
             if not _is_int(code) or not isinstance(message, str) or not _is_int(last):
                 raise _Fail(StatusCode.INVALID_ARGUMENT, "GOAWAY needs code, message, last_stream_id")
             return GoAway(code, message, last)
-        if kind is Kind.HELLO:
+        if kind is HELLO:
             v = _need_map(_unpack(payload), "HELLO")
             versions, token, client = v.get("versions"), v.get("token"), v.get("client", "")
             if not (isinstance(versions, list) and versions and all(_is_int(x) for x in versions)):
@@ -457,7 +464,7 @@ class Connection:
             self.peer_limits = _limits_of(v.get("limits"))
             self._greeted = True
             return Hello(versions, token, client, self.peer_limits)
-        if kind is Kind.WELCOME:
+        if kind is WELCOME:
             v = _need_map(_unpack(payload), "WELCOME")
             version, server, clock = v.get("version"), v.get("server", ""), v.get("clock") or {}
             if version not in SUPPORTED_VERSIONS:
@@ -486,12 +493,12 @@ class Connection:
 
     def send_hello(self, token: str | None = None, client: str = "", versions=SUPPORTED_VERSIONS) -> bytes:
         assert self.role is CLIENT
-        return self._frame(Kind.HELLO, 0, _pack({"versions": list(versions), "token": token, "client": client,
+        return self._frame(HELLO, 0, _pack({"versions": list(versions), "token": token, "client": client,
                                                  "limits": self.limits.to_wire()}))
 
     def send_welcome(self, server: str, clock: dict[str, int], version: int = PROTOCOL_VERSION) -> bytes:
         assert self.role is SERVER
-        out = self._frame(Kind.WELCOME, 0, _pack({"version": version, "server": server,
+        out = self._frame(WELCOME, 0, _pack({"version": version, "server": server,
                                                   "limits": self.limits.to_wire(), "clock": clock}))
         self.handshake_done = True
         return out
@@ -509,7 +516,7 @@ class Connection:
             body["timeout_ms"] = int(timeout_ms)
         if metadata:
             body["metadata"] = metadata
-        out = self._frame(Kind.REQUEST, sid, _pack(body))
+        out = self._frame(REQUEST, sid, _pack(body))
         self.last_stream_id = sid
         self.open_streams.add(sid)
         return sid, out
@@ -521,33 +528,33 @@ class Connection:
         """DATA with an already-encoded msgpack payload (a frame encoded once for all subscribers)."""
         if stream_id not in self.open_streams:
             raise ProtocolUsageError(f"stream {stream_id} is not open")
-        return self._frame(Kind.DATA, stream_id, payload)
+        return self._frame(DATA, stream_id, payload)
 
     def send_end(self, stream_id: int, code: int = StatusCode.OK, message: str = "", details: Any = None) -> bytes:
         self.open_streams.discard(stream_id)
         body: dict[str, Any] = {"code": int(code), "message": message}
         if details is not None:
             body["details"] = details
-        return self._frame(Kind.END, stream_id, _pack(body))
+        return self._frame(END, stream_id, _pack(body))
 
     def send_cancel(self, stream_id: int) -> bytes:
         self.open_streams.discard(stream_id)
-        return self._frame(Kind.CANCEL, stream_id, b"")
+        return self._frame(CANCEL, stream_id, b"")
 
     def send_credit(self, stream_id: int, n: int) -> bytes:
-        return self._frame(Kind.CREDIT, stream_id, _pack(int(n)))
+        return self._frame(CREDIT, stream_id, _pack(int(n)))
 
     def send_ping(self, t_sent_ns: int) -> tuple[int, bytes]:
         pid = self._next_ping_id
         self._next_ping_id += 1
-        return pid, self._frame(Kind.PING, 0, _pack([pid, int(t_sent_ns)]))
+        return pid, self._frame(PING, 0, _pack([pid, int(t_sent_ns)]))
 
     def send_pong(self, ping: Ping, t_received_ns: int, t_sent_ns: int) -> bytes:
-        return self._frame(Kind.PONG, 0, _pack([ping.ping_id, ping.t_sent_ns, int(t_received_ns), int(t_sent_ns)]))
+        return self._frame(PONG, 0, _pack([ping.ping_id, ping.t_sent_ns, int(t_received_ns), int(t_sent_ns)]))
 
     def send_goaway(self, code: int, message: str = "") -> bytes:
         self.goaway_sent = True
-        return self._frame(Kind.GOAWAY, 0, _pack({"code": int(code), "message": message,
+        return self._frame(GOAWAY, 0, _pack({"code": int(code), "message": message,
                                                   "last_stream_id": self.last_stream_id}))
 
 
