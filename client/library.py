@@ -38,7 +38,7 @@ __all__ = ["Client", "AsyncClient", "RpcError", "StatusCode", "Subscription"]
 
 KEEPALIVE_S = 15.0        # ping interval; the server's idle timeout is 60 s
 PING_TIMEOUT_S = 20.0     # gRPC's keepalive timeout: no PONG for this long means the peer is gone
-DEFAULT_WINDOW = 4        # credit window; granted back in halves (one CREDIT per 2 frames)
+DEFAULT_WINDOW = 8        # credit window; granted back in halves (one CREDIT per 4 frames)
 
 
 class _Call:
@@ -219,10 +219,11 @@ def _subscribe_params(policy: str, fields: list[str] | None, max_rate: float | N
     return p
 
 
-def _decode(codec: FrameCodec, message: Any) -> Frame:
+def _decode(codec: FrameCodec, payload: bytes) -> Frame:
+    """A frame from a raw DATA payload (subscriptions are ``raw_streams``: one typed decode pass)."""
     try:
-        frame = codec.from_wire(message)
-    except (ValueError, TypeError, IndexError) as e:
+        frame = codec.decode(payload)
+    except ValueError as e:
         raise RpcError(StatusCode.DATA_LOSS, f"malformed frame from the server: {e}") from None
     frame.t_received_ns = time.monotonic_ns()
     return frame
@@ -492,6 +493,7 @@ class Client(_ConnectionFacts):
         codec = self.codec
         core = self._require()
         call, data = core.start("frames.subscribe", params, None)
+        core.proto.raw_streams.add(call.stream_id)
         flow = _Flow(policy, params["credits"], sub)
         self._send(data)
         try:
@@ -712,6 +714,7 @@ class AsyncClient(_ConnectionFacts):
     async def _subscription(self, params: dict, policy: str, sub: Subscription) -> AsyncIterator[Frame]:
         codec = await self.codec()
         call = self._start("frames.subscribe", params, None)
+        self._core.proto.raw_streams.add(call.stream_id)
         flow = _Flow(policy, params["credits"], sub)
         try:
             while True:

@@ -267,6 +267,10 @@ class Connection:
         self.goaway_sent = False
         self.last_stream_id = 0          # highest stream id opened (by the client)
         self.open_streams: set[int] = set()
+        # Streams whose DATA payloads are handed over as bytes, not msgpack-decoded here: the caller
+        # decodes them with its own typed decoder and owns their validation (the client's frame
+        # subscriptions: one typed pass instead of a generic one plus a conversion).
+        self.raw_streams: set[int] = set()
         self._receives = _SERVER_RECEIVES if role is SERVER else _CLIENT_RECEIVES
         self._first = HELLO if role is SERVER else WELCOME      # the peer's first frame
         self._buf = bytearray()
@@ -385,7 +389,7 @@ class Connection:
 
     def _event(self, kind: Kind, sid: int, payload: bytes) -> Any:
         if kind is DATA and payload:     # the hot one first
-            msg = _unpack(payload)
+            msg = payload if sid in self.raw_streams else _unpack(payload)
             if sid not in self.open_streams:
                 return _SKIP   # we cancelled it; late data is dropped
             return Data(sid, msg, len(payload))
@@ -428,6 +432,7 @@ class Connection:
             if sid not in self.open_streams:
                 return _SKIP
             self.open_streams.discard(sid)
+            self.raw_streams.discard(sid)
             return End(sid, code, message, v.get("details"))
         if kind is CREDIT:
             n = _unpack(payload)
@@ -539,6 +544,7 @@ class Connection:
 
     def send_cancel(self, stream_id: int) -> bytes:
         self.open_streams.discard(stream_id)
+        self.raw_streams.discard(stream_id)
         return self._frame(CANCEL, stream_id, b"")
 
     def send_credit(self, stream_id: int, n: int) -> bytes:
