@@ -51,7 +51,7 @@ class _Call:
         self.t_last_rx = 0
         self.error: RpcError | None = None      # set with the END (or the connection's failure)
         self.done = False
-        self.event: asyncio.Event | None = None  # AsyncClient only
+        self.waiter: asyncio.Future | None = None   # AsyncClient: set while a task waits for news
 
 
 @dataclass
@@ -554,6 +554,18 @@ class _AsyncProtocol(asyncio.Protocol):
         self.client._on_lost(self.core, exc)
 
 
+def _news(call: _Call) -> asyncio.Future:
+    """A future that ``_wake`` resolves when the call gets items or ends (cheaper than an Event)."""
+    call.waiter = asyncio.get_running_loop().create_future()
+    return call.waiter
+
+
+def _wake(call: _Call) -> None:
+    w = call.waiter
+    if w is not None and not w.done():      # done: the waiting task was cancelled
+        w.set_result(None)
+
+
 class AsyncClient(_ConnectionFacts):
     """The asyncio twin of ``Client``: ``async with AsyncClient(port=...) as c: await c.info()``."""
 
@@ -616,13 +628,11 @@ class AsyncClient(_ConnectionFacts):
             if (core.welcome is not None or core.failure is not None) and self._welcome is not None:
                 self._welcome.set()
         for call in touched:
-            if call.event is not None:
-                call.event.set()
+            _wake(call)
 
     def _on_lost(self, core: _Core, exc: Exception | None) -> None:
         for call in core.fail(RpcError(StatusCode.UNAVAILABLE, f"connection lost: {exc or 'closed'}")):
-            if call.event is not None:
-                call.event.set()
+            _wake(call)
         if core is self._core and self._welcome is not None:
             self._welcome.set()
 
@@ -643,7 +653,6 @@ class AsyncClient(_ConnectionFacts):
         if self._core is None:
             raise RpcError(StatusCode.FAILED_PRECONDITION, "not connected (use `async with` or connect())")
         call, data = self._core.start(method, params, timeout)
-        call.event = asyncio.Event()
         self._write(data)
         return call
 
@@ -663,8 +672,7 @@ class AsyncClient(_ConnectionFacts):
     @staticmethod
     async def _until_done(call: _Call) -> None:
         while not call.done:
-            call.event.clear()
-            await call.event.wait()
+            await _news(call)
 
     async def info(self) -> dict:
         return await self.call("info")
@@ -719,8 +727,7 @@ class AsyncClient(_ConnectionFacts):
         try:
             while True:
                 while not call.items and not call.done:
-                    call.event.clear()
-                    await call.event.wait()
+                    await _news(call)
                 if call.items:
                     frame = _decode(codec, flow.take(call))
                     grant = flow.grant()
