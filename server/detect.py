@@ -37,7 +37,11 @@ class DetectorOptions:
     min_face_fraction: float = 0.12   # smallest face, as a fraction of the image's shorter side
     equalize: str = "hist"        # "hist", "clahe" or "none"
     max_faces: int = 1
-    # With ``confirm``: how many candidates of each pass (largest first) it may try.
+    # With ``confirm`` the cascade can be permissive, since the model rejects its false positives:
+    # fewer neighbours and up to max_candidates tries per pass (largest first). On 300 held-out
+    # renders framed like AFW (tools/synth_set.py), with confirmation, 3/2/1 neighbours: faces not
+    # found 111/95/71, detect-mode NME mean 23.5/21.9/19.9%.
+    confirmed_min_neighbors: int = 1
     max_candidates: int = 3
 
 
@@ -96,11 +100,12 @@ class CascadeDetector:
                                                       interpolation=cv2.INTER_AREA)
         g = self.gray(small)
         min_side = max(16, int(o.min_face_fraction * min(g.shape[:2])))
-        found = self._accept(self._run(self._cascade, g, min_side, scale, "frontal"), confirm)
+        nb = o.min_neighbors if confirm is None else o.confirmed_min_neighbors
+        found = self._accept(self._run(self._cascade, g, min_side, scale, "frontal", nb), confirm)
         if not found and self._profile is not None and self._misses % max(1, o.profile_every) == 0:
-            found = self._accept(self._run(self._profile, g, min_side, scale, "profile")
+            found = self._accept(self._run(self._profile, g, min_side, scale, "profile", nb)
                                  + self._run(self._profile, np.ascontiguousarray(g[:, ::-1]), min_side, scale,
-                                             "profile_mirrored"), confirm)
+                                             "profile_mirrored", nb), confirm)
         self._misses = 0 if found else self._misses + 1
         return found
 
@@ -118,10 +123,9 @@ class CascadeDetector:
                     break
         return accepted
 
-    def _run(self, cascade, g: np.ndarray, min_side: int, scale: float, kind: str) -> list[Detection]:
-        o = self.options
+    def _run(self, cascade, g: np.ndarray, min_side: int, scale: float, kind: str, nb: int) -> list[Detection]:
         boxes, neighbours = cascade.detectMultiScale2(
-            g, scaleFactor=o.scale_factor, minNeighbors=o.min_neighbors, minSize=(min_side, min_side))
+            g, scaleFactor=self.options.scale_factor, minNeighbors=nb, minSize=(min_side, min_side))
         width = g.shape[1]
         out = []
         for (x, y, bw, bh), n in zip(np.asarray(boxes).reshape(-1, 4), np.asarray(neighbours).reshape(-1)):
