@@ -16,7 +16,6 @@ fresh frames, never a backlog (``Subscription.dropped`` counts what it skipped).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import ipaddress
 import random
 import select
@@ -698,14 +697,36 @@ class AsyncClient(_ConnectionFacts):
         sub = stats if stats is not None else Subscription()
         attempt = 0
         while True:
+            call = None
             try:
-                async with contextlib.aclosing(self._subscription(params, policy, sub)) as frames:
-                    async for frame in frames:
+                # One generator for the whole stream (not one wrapping another): every frame passes
+                # through a single async-generator frame.
+                codec = await self.codec()
+                call = self._start("frames.subscribe", params, None)
+                self._core.proto.raw_streams.add(call.stream_id)
+                flow = _Flow(policy, params["credits"], sub)
+                while True:
+                    while not call.items and not call.done:
+                        await _news(call)
+                    if call.items:
+                        frame = _decode(codec, flow.take(call))
+                        grant = flow.grant()
+                        if grant and not call.done:
+                            # Written after this loop pass: the other subscriptions woken by the same
+                            # frame decode it first instead of waiting behind this send (tens of µs).
+                            asyncio.get_running_loop().call_soon(
+                                self._write, self._core.proto.send_credit(call.stream_id, grant))
                         yield frame
-                return
+                    elif call.error is not None:
+                        raise call.error
+                    else:
+                        return
             except RpcError as e:
                 if not reconnect or e.code != StatusCode.UNAVAILABLE:
                     raise
+            finally:   # the caller stopped early (or an error): cancel the stream if it is still open
+                if call is not None and self._core is not None and self._core.failure is None and not call.done:
+                    self._write(self._core.cancel(call))
             while True:   # reconnect with backoff
                 await asyncio.sleep(_backoff(attempt))
                 attempt += 1
@@ -718,28 +739,3 @@ class AsyncClient(_ConnectionFacts):
                 except RpcError as e:
                     if e.code not in RETRYABLE:
                         raise
-
-    async def _subscription(self, params: dict, policy: str, sub: Subscription) -> AsyncIterator[Frame]:
-        codec = await self.codec()
-        call = self._start("frames.subscribe", params, None)
-        self._core.proto.raw_streams.add(call.stream_id)
-        flow = _Flow(policy, params["credits"], sub)
-        try:
-            while True:
-                while not call.items and not call.done:
-                    await _news(call)
-                if call.items:
-                    frame = _decode(codec, flow.take(call))
-                    grant = flow.grant()
-                    if grant and not call.done:
-                        # Written after this loop pass: the other subscriptions woken by the same
-                        # frame decode it first instead of waiting behind this send (tens of µs).
-                        asyncio.get_running_loop().call_soon(self._write, self._core.proto.send_credit(call.stream_id, grant))
-                    yield frame
-                elif call.done:
-                    if call.error is not None:
-                        raise call.error
-                    return
-        finally:
-            if self._core is not None and self._core.failure is None and not call.done:
-                self._write(self._core.cancel(call))
