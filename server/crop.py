@@ -55,6 +55,19 @@ def crop_for_points(points68: np.ndarray, crop_scale: float, level: bool = True)
     return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), angle
 
 
+# iBUG 68 left/right mirror table: FLIP_68[i] is the point that i becomes in the mirrored face
+# (training's flip augmentation and the runtime's mirror averaging).
+FLIP_68 = np.array(
+    list(range(16, -1, -1))                      # jaw 0..16
+    + list(range(26, 16, -1))                    # brows 17..26
+    + [27, 28, 29, 30] + [35, 34, 33, 32, 31]    # nose bridge, nostrils
+    + [45, 44, 43, 42, 47, 46]                   # eye 36..41 <-> 42..47
+    + [39, 38, 37, 36, 41, 40]
+    + [54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55]  # outer lip 48..59
+    + [64, 63, 62, 61, 60, 67, 66, 65])          # inner lip 60..67
+assert sorted(FLIP_68) == list(range(68)) and all(FLIP_68[FLIP_68] == np.arange(68))
+
+
 # --- the eye crop (second stage: the lids are 1-3 px in the face crop, too few to see a blink) -------
 
 EYE_POINTS = {"left": list(range(36, 42)), "right": list(range(42, 48))}

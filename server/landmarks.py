@@ -20,8 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from facemocap.server.crop import (EYE_MIRROR, EYE_POINTS, crop, crop_for_eye, crop_matrix, eye_crop_matrix,
-                                   from_crop)
+from facemocap.server.crop import (EYE_MIRROR, EYE_POINTS, FLIP_68, crop, crop_for_eye, crop_matrix,
+                                   eye_crop_matrix, from_crop)
 
 log = logging.getLogger(__name__)
 
@@ -234,12 +234,23 @@ class LandmarkModel:
         tensor = x[None, None] if x.ndim == 2 else x[None]
         return np.ascontiguousarray(tensor), m
 
-    def predict(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float = 0.0) -> LandmarkResult:
-        """68 landmarks (image pixels) for the face in the crop (center, size, angle_deg)."""
+    def predict(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float = 0.0,
+                mirror: bool = False) -> LandmarkResult:
+        """68 landmarks (image pixels) for the face in the crop (center, size, angle_deg). ``mirror``: also
+        read the mirrored crop and average the two answers (one batch; cancels the model's left-right
+        biases, for still images where the extra ~0.2 ms does not matter)."""
         tensor, m = self.prepare(image, center, size, angle)
+        if mirror:
+            tensor = np.ascontiguousarray(np.concatenate([tensor, tensor[..., ::-1]]))
         landmarks, confidence = self._session.run(self._outputs, {self._input: tensor})
-        landmarks = np.asarray(landmarks, np.float32).reshape(-1, N_POINTS, 2)[0]
-        confidence = np.asarray(confidence, np.float32).reshape(-1)
+        landmarks = np.asarray(landmarks, np.float32).reshape(-1, N_POINTS, 2)
+        confidence = np.asarray(confidence, np.float32).reshape(len(landmarks), -1)
+        if mirror:   # the mirrored crop's points back into the crop: pixel u -> S - 1 - u, left <-> right
+            s = self.info.input_size
+            back = landmarks[1][FLIP_68] * [-1.0, 1.0] + [(s - 1) / s, 0.0]
+            conf_back = confidence[1][FLIP_68] if confidence.shape[1] == N_POINTS else confidence[1]
+            landmarks, confidence = (landmarks[:1] + back) / 2, (confidence[:1] + conf_back) / 2
+        landmarks, confidence = landmarks[0], confidence[0]
         points = from_crop(landmarks.astype(np.float64) * self.info.input_size, m)
         if self.eyes is not None:
             points = self.eyes.refine(image, points)

@@ -40,25 +40,30 @@ def crop_for_face_box(box: tuple[float, float, float, float], crop_scale: float)
     return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), 0.0
 
 
-def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float):
+def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirror: bool = False):
     """A detector ``confirm`` callback: the landmark model's first pass on the candidate's crop, kept
     only if its face confidence reaches ``threshold`` (the same test the tracker applies)."""
     scale = model.info.crop_scale
 
     def confirm(d):
-        result = model.predict(image, *crop_for_box(d.box, scale, d.kind))
+        result = model.predict(image, *crop_for_box(d.box, scale, d.kind), mirror=mirror)
         return result if result.face_confidence >= threshold else None
     return confirm
 
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
-                        refine: int | None = None, acquire_threshold: float = 0.5) -> StillResult:
+                        refine: int | None = None, acquire_threshold: float = 0.5,
+                        mirror: bool = True) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
     A detection counts only if the model's face confidence on its crop reaches ``acquire_threshold``
     (PipelineOptions' default; the tracker applies the same test): the largest confirmed frontal
     candidate wins, else the largest confirmed profile one.
+
+    ``mirror``: every pass also reads the mirrored crop and averages (``LandmarkModel.predict``).
+    Chosen on the same 300 held-out renders (model v0.2.0): given box NME mean 7.74 -> 7.12%,
+    detect 19.89 -> 19.40%.
 
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
@@ -70,17 +75,17 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     scale = model.info.crop_scale
     box_given = box is not None
     if box is None:
-        detections = (detector or CascadeDetector()).detect(image, confirmed_by(model, image, acquire_threshold))
+        detections = (detector or CascadeDetector()).detect(image, confirmed_by(model, image, acquire_threshold, mirror))
         if not detections:
             return StillResult(None, None)
         box, result = detections[0].box, detections[0].confirmation
     else:
-        result = model.predict(image, *crop_for_face_box(box, scale))
+        result = model.predict(image, *crop_for_face_box(box, scale), mirror=mirror)
     if refine is None:
         refine = 1 if box_given else 2
     for _ in range(max(0, refine)):
         center, size, angle = crop_for_points(result.points, scale)
-        result = model.predict(image, center, size, angle)
+        result = model.predict(image, center, size, angle, mirror=mirror)
     return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
 
 

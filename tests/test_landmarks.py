@@ -88,3 +88,27 @@ def test_absurd_metadata_is_refused_before_allocating(tmp_path, placeholder):
 def test_default_path_is_the_packaged_model():
     assert default_model_path().parts[-2:] == ("models", "landmarks.onnx")
     assert default_model_path().parent.parent.name == "facemocap"
+
+
+
+def test_mirror_averaging_adds_no_left_right_shift():
+    """Reading the mirrored crop and mapping it back must land on the same face: with a wrong flip
+    table or an off-by-one mirror constant the average would move every point (by half a crop pixel
+    for the constant, far more for the table). Rendered faces, the packaged model."""
+    from facemocap.server.crop import box_of
+    from facemocap.server.pipeline import crop_for_face_box
+    from facemocap.synth.scene import render, sample_face
+    model = LandmarkModel.load(None, eyes=False)
+    rng = np.random.default_rng(3)
+    shifts, errors = [], []
+    for _ in range(30):
+        params = sample_face(rng)
+        params.yaw = float(np.clip(params.yaw, -30, 30))
+        img, pts, _ = render(params, 160, 160, face_px=80, rng=rng)
+        center, size, angle = crop_for_face_box(box_of(pts), model.info.crop_scale)
+        plain = model.predict(img, center, size, angle).points
+        both = model.predict(img, center, size, angle, mirror=True).points
+        shifts.append((both - plain)[:, 0].mean() / size * model.info.input_size)      # crop pixels
+        errors.append(np.abs(both - plain).mean() / size * model.info.input_size)
+    assert abs(np.mean(shifts)) < 0.3      # a mirror off by one pixel: 0.5
+    assert np.mean(errors) < 2.0          # the same face, not a mirrored or shuffled one

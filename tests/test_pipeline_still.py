@@ -22,7 +22,9 @@ def test_no_face_gives_none(model):
 
 def test_given_box_places_the_points_inside_it(model):
     image = np.full((300, 400, 3), 100, np.uint8)
-    r = landmarks_for_image(image, box=(100, 50, 220, 190), model=model, refine=0)
+    # mirror off: the placeholder answers the same face for a crop and its mirror, so it is not
+    # mirror-equivariant the way a trained model is (tests/test_landmarks.py checks mirroring)
+    r = landmarks_for_image(image, box=(100, 50, 220, 190), model=model, refine=0, mirror=False)
     x0, y0, x1, y1 = box_of(r.points)
     # the placeholder's mean face fills its crop the way a tight landmark box does: centred, same size
     assert ((x0 + x1) / 2, (y0 + y1) / 2) == pytest.approx((160, 120), abs=1.0)

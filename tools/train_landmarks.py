@@ -25,6 +25,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from facemocap.server.crop import FLIP_68
 from facemocap.tools.render_dataset import INFO_KEYS
 
 # ----------------------------------------------------------------------------- config
@@ -50,17 +51,6 @@ log_every = 50
 seed = 0
 init = ""                     # fine-tune: start from this checkpoint's weights (fresh optimizer and schedule)
 # -----------------------------------------------------------------------------
-
-# iBUG 68 left/right mirror table: FLIP_68[i] is the point that i becomes in the mirrored face.
-FLIP_68 = np.array(
-    list(range(16, -1, -1))                      # jaw 0..16
-    + list(range(26, 16, -1))                    # brows 17..26
-    + [27, 28, 29, 30] + [35, 34, 33, 32, 31]    # nose bridge, nostrils
-    + [45, 44, 43, 42, 47, 46]                   # eye 36..41 <-> 42..47
-    + [39, 38, 37, 36, 41, 40]
-    + [54, 53, 52, 51, 50, 49, 48, 59, 58, 57, 56, 55]  # outer lip 48..59
-    + [64, 63, 62, 61, 60, 67, 66, 65])          # inner lip 60..67
-assert sorted(FLIP_68) == list(range(68)) and all(FLIP_68[FLIP_68] == np.arange(68))
 
 MEAN, STD = 0.5, 0.25  # input = (pixel / 255 - MEAN) / STD
 
