@@ -98,6 +98,8 @@ class _Core:
                     call.items.append(ev.message)
                     call.t_last_rx = t_rx
                     touched.add(call)
+                if data and not self.proto.buffered:    # the usual end of a read: skip the empty parse
+                    break
             elif isinstance(ev, End):
                 call = self.calls.pop(ev.stream_id, None)
                 if call is not None:
