@@ -53,3 +53,10 @@ def test_bench_model_predict_640x480_face_only(benchmark, face_only):
     frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     result = benchmark(lambda: face_only.predict(frame, (320.0, 240.0), 200.0, 5.0))
     assert result.points.shape == (68, 2) and face_only.eyes is None
+
+
+def test_bench_model_predict_640x480_mirrored(benchmark, model):
+    """The still-image path's pass: the crop and its mirror in one batch, averaged, then the eyes."""
+    frame = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    result = benchmark(lambda: model.predict(frame, (320.0, 240.0), 200.0, 5.0, mirror=True))
+    assert result.points.shape == (68, 2)
