@@ -236,8 +236,8 @@ def _numpy_to_python(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__} in a frame")
 
 
-# msgpack bytes of a frame array: msgspec's encoder (~4x faster than msgpack.packb here) and
-# decoder, made once (reused instances skip the per-call set-up of the module functions).
+# msgpack bytes of a frame array: msgspec's encoder (~4x faster than msgpack.packb here), made once
+# (a reused Encoder skips the per-call set-up of msgspec.msgpack.encode; each codec keeps a Decoder).
 pack_wire = msgspec.msgpack.Encoder(enc_hook=_numpy_to_python).encode
 
 
