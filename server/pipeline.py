@@ -107,6 +107,10 @@ class PipelineOptions:
     acquire_threshold: float = 0.5         # ... and a fresh detection below this is not a face
     refine_on_acquire: bool = True         # after a detection, re-crop once from the first points
     min_inside: float = 0.5                # the face box must be at least this much inside the image
+    # Read every crop and its mirror, averaged (LandmarkModel.predict): +0.26 ms per frame. On the
+    # synthetic source (measure synthetic, one loop, v0.3.0): landmark NME median 4.74 -> 4.58%,
+    # pose error median 2.34 -> 1.96 deg, blinks 5/5 either way.
+    mirror: bool = True
     # Stage timings: wall clock (what a frame costs live); "cpu" = this thread's CPU time, for
     # benchmarks on a machine shared with other work (onnxruntime with 1 thread runs on this thread).
     clock: str = "wall"
@@ -274,20 +278,20 @@ class Pipeline:
         result = None
         t = self._clock()
         if self._track is not None:
-            result = model.predict(image, *crop_for_points(self._track, scale))
+            result = model.predict(image, *crop_for_points(self._track, scale), mirror=o.mirror)
             if result.face_confidence < o.track_threshold or not self._inside(result.points, w, h):
                 result = None
                 self._lose()
         timings["landmarks"] += (self._clock() - t) / 1e6
         if result is None:
             # the model's first pass on each candidate is its confirmation (timed as detection)
-            found = self._detect(image, timings, confirmed_by(model, image, o.acquire_threshold))
+            found = self._detect(image, timings, confirmed_by(model, image, o.acquire_threshold, o.mirror))
             if found is None:
                 return
             t = self._clock()
             result = found.confirmation
             if o.refine_on_acquire:
-                result = model.predict(image, *crop_for_points(result.points, scale))
+                result = model.predict(image, *crop_for_points(result.points, scale), mirror=o.mirror)
             timings["landmarks"] += (self._clock() - t) / 1e6
             if result.face_confidence < o.acquire_threshold or not self._inside(result.points, w, h):
                 return
