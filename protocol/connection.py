@@ -56,10 +56,8 @@ HELLO, WELCOME, REQUEST, DATA, END, CANCEL, CREDIT, PING, PONG, GOAWAY = Kind
 # hashes in Python code, and these are looked up for every frame.
 _KINDS = {k.value: k for k in Kind}
 _CONNECTION_KINDS = frozenset(int(k) for k in (HELLO, WELCOME, PING, PONG, GOAWAY))
-_SERVER_RECEIVES = frozenset(int(k) for k in (HELLO, REQUEST, CANCEL, CREDIT, PING,
-                                              PONG, GOAWAY))
-_CLIENT_RECEIVES = frozenset(int(k) for k in (WELCOME, DATA, END, PING, PONG,
-                                              GOAWAY))
+_SERVER_RECEIVES = frozenset(int(k) for k in (HELLO, REQUEST, CANCEL, CREDIT, PING, PONG, GOAWAY))
+_CLIENT_RECEIVES = frozenset(int(k) for k in (WELCOME, DATA, END, PING, PONG, GOAWAY))
 
 
 @dataclass(frozen=True)
@@ -499,12 +497,12 @@ class Connection:
     def send_hello(self, token: str | None = None, client: str = "", versions=SUPPORTED_VERSIONS) -> bytes:
         assert self.role is CLIENT
         return self._frame(HELLO, 0, _pack({"versions": list(versions), "token": token, "client": client,
-                                                 "limits": self.limits.to_wire()}))
+                                            "limits": self.limits.to_wire()}))
 
     def send_welcome(self, server: str, clock: dict[str, int], version: int = PROTOCOL_VERSION) -> bytes:
         assert self.role is SERVER
         out = self._frame(WELCOME, 0, _pack({"version": version, "server": server,
-                                                  "limits": self.limits.to_wire(), "clock": clock}))
+                                             "limits": self.limits.to_wire(), "clock": clock}))
         self.handshake_done = True
         return out
 
@@ -561,7 +559,7 @@ class Connection:
     def send_goaway(self, code: int, message: str = "") -> bytes:
         self.goaway_sent = True
         return self._frame(GOAWAY, 0, _pack({"code": int(code), "message": message,
-                                                  "last_stream_id": self.last_stream_id}))
+                                             "last_stream_id": self.last_stream_id}))
 
 
 def choose_version(offered: list[int]) -> int | None:

@@ -40,6 +40,10 @@ def crop_for_face_box(box: tuple[float, float, float, float], crop_scale: float)
     return ((x0 + x1) / 2.0, (y0 + y1) / 2.0), crop_scale * max(x1 - x0, y1 - y0), 0.0
 
 
+# A fresh detection whose face confidence is under this is not a face (tracker and still images).
+ACQUIRE_THRESHOLD = 0.5
+
+
 def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirror: bool = False):
     """A detector ``confirm`` callback: the landmark model's first pass on the candidate's crop, kept
     only if its face confidence reaches ``threshold`` (the same test the tracker applies)."""
@@ -53,7 +57,7 @@ def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirr
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
-                        refine: int | None = None, acquire_threshold: float = 0.5,
+                        refine: int | None = None, acquire_threshold: float = ACQUIRE_THRESHOLD,
                         mirror: bool = True) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
@@ -104,7 +108,7 @@ class PipelineOptions:
     pose: PoseOptions = field(default_factory=PoseOptions)
     features: FeatureOptions = field(default_factory=FeatureOptions)
     track_threshold: float = 0.5           # face confidence below this: the track is lost
-    acquire_threshold: float = 0.5         # ... and a fresh detection below this is not a face
+    acquire_threshold: float = ACQUIRE_THRESHOLD   # ... and a fresh detection below this is not a face
     refine_on_acquire: bool = True         # after a detection, re-crop once from the first points
     min_inside: float = 0.5                # the face box must be at least this much inside the image
     # Read every crop and its mirror, averaged (LandmarkModel.predict): +0.26 ms per frame. On the
