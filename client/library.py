@@ -23,7 +23,7 @@ import socket
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, AsyncIterator, Iterator
+from typing import Any, AsyncIterator, Callable, Iterator
 
 from facemocap import __version__
 from facemocap.protocol import DEFAULT_PORT
@@ -33,7 +33,7 @@ from facemocap.protocol.connection import (
 from facemocap.protocol.frame import Frame, FrameCodec
 from facemocap.protocol.status import RETRYABLE, RpcError, StatusCode
 
-__all__ = ["Client", "AsyncClient", "RpcError", "StatusCode", "Subscription"]
+__all__ = ["Client", "AsyncClient", "Listener", "RpcError", "StatusCode", "Subscription"]
 
 KEEPALIVE_S = 15.0        # ping interval; the server's idle timeout is 60 s
 PING_TIMEOUT_S = 20.0     # gRPC's keepalive timeout: no PONG for this long means the peer is gone
@@ -51,6 +51,7 @@ class _Call:
         self.error: RpcError | None = None      # set with the END (or the connection's failure)
         self.done = False
         self.waiter: asyncio.Future | None = None   # AsyncClient: set while a task waits for news
+        self.listener: Listener | None = None       # AsyncClient.listen: called back instead of woken
 
 
 @dataclass
@@ -562,9 +563,75 @@ def _news(call: _Call) -> asyncio.Future:
 
 
 def _wake(call: _Call) -> None:
+    if call.listener is not None:
+        call.listener._news()
+        return
     w = call.waiter
     if w is not None and not w.done():      # done: the waiting task was cancelled
         w.set_result(None)
+
+
+class Listener:
+    """A subscription that calls ``on_frame(frame)`` on the event loop as each frame arrives
+    (``AsyncClient.listen``), like MediaPipe Tasks' LIVE_STREAM result callback.
+
+    The frame is decoded and handed over inside the socket's read callback: no task wake-up, future
+    or generator step per frame, the ~20 µs per frame and subscriber that ``async for`` costs
+    (docs/benchmarks.md, session 3). Latest-wins is then automatic: a callback that takes longer
+    than a frame interval delays the reads, the credits run out and the server keeps only the
+    newest frame for this subscriber. ``on_frame`` must not block; to await, hand the frame to a
+    task of your own. If it raises, the stream is cancelled and ``wait()`` raises that exception.
+    """
+
+    def __init__(self, client: "AsyncClient", core: _Core, call: _Call, codec: FrameCodec, flow: _Flow,
+                 on_frame: Callable[[Frame], Any]):
+        self.stats = flow.sub
+        self._client, self._core, self._call = client, core, call
+        self._codec, self._flow, self._on_frame = codec, flow, on_frame
+        self._loop = asyncio.get_running_loop()
+        self._ended: asyncio.Future = self._loop.create_future()
+
+    @property
+    def done(self) -> bool:
+        return self._ended.done()
+
+    async def wait(self) -> None:
+        """Until the stream ends: returns after ``cancel()`` or a clean end, else raises its error
+        (an ``RpcError``, or what ``on_frame`` raised)."""
+        await asyncio.shield(self._ended)
+
+    def cancel(self) -> None:
+        """Stop the stream (no more callbacks); ``wait()`` then returns."""
+        self._end(None)
+
+    def _news(self) -> None:
+        """New items or the end, from ``_wake`` inside the client's read callback."""
+        call = self._call
+        if self._ended.done():
+            return
+        try:
+            while call.items and not self._ended.done():    # "latest" takes the newest at once
+                frame = _decode(self._codec, self._flow.take(call))
+                grant = self._flow.grant()
+                if grant and not call.done:
+                    # After this loop pass, as in subscribe(): other listeners read by the same pass
+                    # get their frame before this send.
+                    self._loop.call_soon(self._client._write, self._core.proto.send_credit(call.stream_id, grant))
+                self._on_frame(frame)
+            if call.done:
+                self._end(call.error)
+        except Exception as e:      # a malformed frame (DATA_LOSS) or the caller's callback
+            self._end(e)
+
+    def _end(self, error: BaseException | None) -> None:
+        if self._ended.done():
+            return
+        if self._client._core is self._core:
+            self._client._write(self._core.cancel(self._call))      # no-op once the call has ended
+        if error is None:
+            self._ended.set_result(None)
+        else:
+            self._ended.set_exception(error)
 
 
 class AsyncClient(_ConnectionFacts):
@@ -689,6 +756,21 @@ class AsyncClient(_ConnectionFacts):
             d = await self.describe()
             self._codec = FrameCodec(d["frame"]["feature_names"], d["frame"]["stage_names"])
         return self._codec
+
+    async def listen(self, on_frame: Callable[[Frame], Any], policy: str = "latest",
+                     fields: list[str] | None = None, max_rate: float | None = None, preview: bool = False,
+                     window: int = DEFAULT_WINDOW, queue_size: int | None = None,
+                     stats: Subscription | None = None) -> Listener:
+        """Subscribe with a callback instead of an iterator (see ``Listener``): the lowest-latency
+        way to consume frames in Python. Same options as ``subscribe``, except reconnecting: when
+        the connection is lost, ``wait()`` raises UNAVAILABLE and you listen again."""
+        params = _subscribe_params(policy, fields, max_rate, preview, window, queue_size)
+        codec = await self.codec()
+        call = self._start("frames.subscribe", params, None)
+        self._core.proto.raw_streams.add(call.stream_id)
+        flow = _Flow(policy, params["credits"], stats if stats is not None else Subscription())
+        call.listener = Listener(self, self._core, call, codec, flow, on_frame)
+        return call.listener
 
     async def subscribe(self, policy: str = "latest", fields: list[str] | None = None,
                         max_rate: float | None = None, preview: bool = False, window: int = DEFAULT_WINDOW,

@@ -38,6 +38,7 @@ from typing import Any, Callable
 import numpy as np
 
 from facemocap import __version__
+from facemocap.eventloop import loop_name, new_event_loop
 from facemocap.protocol import DEFAULT_PORT
 from facemocap.protocol.connection import (
     PROTOCOL_VERSION, SERVER, SERVER_LIMITS, Cancel, Connection, ConnectionClosed, Credit, GoAway, Hello,
@@ -74,6 +75,7 @@ class ServerOptions:
     write_buffer_cap: int = 256 * 1024   # a socket with more unsent bytes is treated as out of credit
     limits: Limits = SERVER_LIMITS
     name: str = f"facemocap {__version__}"
+    event_loop: str = "auto"             # "auto" = uvloop when installed, else asyncio (facemocap/eventloop.py)
 
     def validate(self) -> None:
         if not _is_loopback(self.host):
@@ -363,9 +365,9 @@ class FrameServer:
     def start(self) -> "FrameServer":
         ready = threading.Event()
         failure: list[BaseException] = []
+        loop = new_event_loop(self.options.event_loop)    # here: a bad choice raises to the caller
 
         def run() -> None:
-            loop = asyncio.new_event_loop()
             self._loop = loop
             try:
                 self._server = loop.run_until_complete(loop.create_server(
@@ -481,7 +483,8 @@ class FrameServer:
     def stats(self) -> dict[str, Any]:
         """Transport counters (also under "transport" in ``info``). Safe from any thread."""
         subs = list(self._subs)
-        return {"connections": len(self._conns), "connections_total": self._connections_total,
+        return {"event_loop": loop_name(self._loop) if self._loop is not None else None,
+                "connections": len(self._conns), "connections_total": self._connections_total,
                 "published": self._published, "publish_overruns": self._overruns,
                 "encode_errors": self._encode_errors, "protocol_errors": self._protocol_errors,
                 "handoff_us": _percentiles(self._handoff_us), "fanout_us": _percentiles(self._fanout_us),

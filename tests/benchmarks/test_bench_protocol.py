@@ -19,6 +19,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from facemocap.client import Client
 from facemocap.protocol.frame import Frame, FrameCodec, Pose
@@ -87,7 +88,7 @@ def test_bench_parse_one_data_frame(benchmark):
 def test_bench_publish_cost_in_the_capture_thread(benchmark):
     """What publish() costs the capture loop while 16 subscribers (another process) are attached."""
     server = FrameServer(ServerOptions(port=0), codec=FrameCodec(FEATURES, STAGES)).start()
-    subs = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(server.port), "16", "0", "600"],
+    subs = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(server.port), "16", "0", "600", "iterator", "auto"],
                             stdout=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60
@@ -113,19 +114,30 @@ def test_bench_publish_cost_in_the_capture_thread(benchmark):
         server.close()
 
 
-# A subscriber process: N asyncio clients on one loop, each recording published → decoded latency.
+# A subscriber process: N asyncio clients on one loop, each recording published → decoded latency,
+# either through ``async for frame in subscribe()`` or through a ``listen()`` callback.
 SUBSCRIBER = r"""
 import asyncio, json, sys, time
-from facemocap.client import AsyncClient, Subscription
-port, n, warmup, duration = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+from facemocap.client import AsyncClient, Subscription, run
+port, n, warmup, duration, mode, loop = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5], sys.argv[6]
 
 async def one(start, lat, stats):
+    end = start + duration * 1e9
     async with AsyncClient(port=port, timeout=30) as c:
-        async for f in c.subscribe(stats=stats):
-            if f.t_received_ns >= start + duration * 1e9:
-                return
-            if f.t_received_ns >= start:
-                lat.append(f.t_received_ns - f.t_published_ns)
+        if mode == "iterator":
+            async for f in c.subscribe(stats=stats):
+                if f.t_received_ns >= end:
+                    return
+                if f.t_received_ns >= start:
+                    lat.append(f.t_received_ns - f.t_published_ns)
+        else:
+            def on_frame(f):
+                if f.t_received_ns >= end:
+                    listener.cancel()
+                elif f.t_received_ns >= start:
+                    lat.append(f.t_received_ns - f.t_published_ns)
+            listener = await c.listen(on_frame, stats=stats)
+            await listener.wait()
 
 async def main():
     start = time.monotonic_ns() + int(warmup * 1e9)
@@ -134,14 +146,15 @@ async def main():
     print(json.dumps({"latency_ns": lats, "received": [len(l) for l in lats],
                       "dropped": [s.dropped for s in stats]}))
 
-asyncio.run(main())
+run(main(), loop)
 """
 
 
-def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) -> dict:
+def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0, mode: str = "iterator",
+            loop: str = "auto") -> dict:
     duration = 0.3 if benchmark.disabled else 10.0
     warmup = 1.0 if benchmark.disabled else 2.0
-    server = FrameServer(ServerOptions(port=0), codec=FrameCodec(FEATURES, STAGES)).start()
+    server = FrameServer(ServerOptions(port=0, event_loop=loop), codec=FrameCodec(FEATURES, STAGES)).start()
     stop = threading.Event()
     published = [0]
 
@@ -160,7 +173,7 @@ def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) ->
     def run() -> dict:
         per = [n_subscribers // processes + (k < n_subscribers % processes) for k in range(processes)]
         procs = [subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(server.port), str(n), str(warmup),
-                                   str(duration)], stdout=subprocess.PIPE, text=True) for n in per]
+                                   str(duration), mode, loop], stdout=subprocess.PIPE, text=True) for n in per]
         t = threading.Thread(target=capture_loop)
         t.start()
         try:
@@ -178,7 +191,7 @@ def _fanout(benchmark, n_subscribers: int, processes: int, fps: float = 60.0) ->
         server.close()
     all_lat = np.concatenate([np.asarray(l, np.float64) for l in result["latency_ns"]]) / 1e3
     received = [len(l) for l in result["latency_ns"]]
-    summary = {"subscribers": n_subscribers, "fps": fps, "duration_s": duration,
+    summary = {"subscribers": n_subscribers, "fps": fps, "duration_s": duration, "delivery": mode, "event_loop": loop,
                "p50_us": float(np.percentile(all_lat, 50)), "p99_us": float(np.percentile(all_lat, 99)),
                "max_us": float(all_lat.max()), "frames_per_subscriber_min": min(received),
                "frames_expected_per_subscriber": int(duration * fps), "dropped_total": int(sum(result["dropped"])),
@@ -195,9 +208,14 @@ def test_bench_fanout_1_subscriber_60fps(benchmark):
     _fanout(benchmark, 1, processes=1)      # the floor: one hop, nobody ahead in the fan-out
 
 
-def test_bench_fanout_16_subscribers_60fps(benchmark):
-    _fanout(benchmark, 16, processes=2)
+# Both ends on uvloop when installed ("auto", the default) or on asyncio's own loop (as on Windows);
+# frames taken with ``async for`` or by an ``AsyncClient.listen`` callback (no task hand-off).
+@pytest.mark.parametrize("loop", ["auto", "asyncio"])
+@pytest.mark.parametrize("mode", ["iterator", "callback"])
+def test_bench_fanout_16_subscribers_60fps(benchmark, mode, loop):
+    _fanout(benchmark, 16, processes=2, mode=mode, loop=loop)
 
 
-def test_bench_fanout_128_subscribers_60fps(benchmark):
-    _fanout(benchmark, 128, processes=4)
+@pytest.mark.parametrize("mode", ["iterator", "callback"])
+def test_bench_fanout_128_subscribers_60fps(benchmark, mode):
+    _fanout(benchmark, 128, processes=4, mode=mode)
