@@ -484,19 +484,21 @@ def ear_samples(head: HeadShape, look, spacing: float) -> list[Samples]:
 
 def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: np.ndarray,
                  turn: np.ndarray | None = None, pivot: np.ndarray | None = None,
-                 project=None, size: tuple[int, int] | None = None) -> list[Samples]:
+                 project=None, size: tuple[int, int] | None = None, rng=None) -> list[Samples]:
     """Neck (an elliptic cylinder from inside the head down) and a chest with sloping shoulders,
     front halves only, down to y_max. look.neck_length lowers the collar and shoulders: real photos
     show skin below the chin, and a collar right under it taught v0.2.0 to put the chin at the
     collar (docs/model.md). `turn` rotates the body about `pivot` within head
     coordinates, so that the body follows only part of the head's rotation. With `project`
-    (head coords -> pixels) and the image `size`, only the part inside the image is sampled."""
+    (head coords -> pixels) and the image `size`, only the part inside the image is sampled. With
+    `rng` the neck carries the face's skin texture (a flat neck under a textured face is an edge
+    real photos do not have)."""
     out = []
     y0, y1 = 0.85, min(y_max, 5.0)
     if y1 <= y0:
         return out
     nw, drop = look.neck_width, look.neck_length
-    skin = np.asarray(look.skin, np.float32) * 0.95
+    skin = np.asarray(look.skin, np.float32) * look.neck_tone
     shirt = np.asarray(look.shirt_color, np.float32)
     arc = np.radians(110)
 
@@ -534,6 +536,10 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
         p, v, phi = g
         collar = smoothstep(1.55 + drop, 1.6 + drop, v + 0.2 * np.cos(phi * 1.9 / arc) ** 2)
         col = skin * (1 - collar[..., None]) + shirt * collar[..., None]
+        if rng is not None:
+            detail = 1 + look.skin_detail * (0.06 * _noise(rng, v.shape[:1] + phi.shape[1:], 10)
+                                             + 0.04 * _bank("pores", v.shape[:1] + phi.shape[1:], rng))
+            col = col * (1 - (1 - detail) * (1 - collar))[..., None]
         shade = look.neck_shadow                                                 # under-jaw shadow
         col = col * (1 - shade + shade * smoothstep(0.9, 1.4, v))[..., None]
         parts.append((p, np.broadcast_to(col, p.shape), True))

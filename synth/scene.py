@@ -49,6 +49,7 @@ class Look:
     neck_width: float = 1.0
     neck_length: float = 0.6                 # bare neck between the chin and the collar, beyond 0.2 U
     neck_shadow: float = 0.3                 # how much darker the neck is right under the jaw
+    neck_tone: float = 0.95                  # neck albedo / face skin (with the face's skin texture)
     shirt_color: tuple = (0.5, 0.3, 0.2)
 
 
@@ -76,6 +77,7 @@ class Scene:
     hand: bool = False           # a hand-like occluder over part of the face
     bars: int = 0                # other occluding objects (bars, blobs)
     body: bool = True            # neck and shoulders (off for distractor faces)
+    skin_backdrop: float = 0.0   # 0..1: background blended toward the skin tone (a faint silhouette)
 
 
 @dataclass
@@ -193,7 +195,7 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     body_rot = rotation_matrix(0.3 * params.yaw, 0.2 * params.pitch, 0.3 * params.roll)
     if params.scene.body:
         parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
-                              cam.project, (width, height))
+                              cam.project, (width, height), rng)
     light = _light(params.lighting)
     fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
@@ -203,6 +205,11 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     else:
         bg = background.astype(np.float32) / 255.0
     sc = params.scene
+    if sc.skin_backdrop:
+        # Real jaws often meet skin, hair or walls of nearly their own tone: a silhouette that is not
+        # a sharp edge (v0.3.0 put the jaw on the strongest edge near it; docs/model.md).
+        tone = np.asarray(look.skin, np.float32) * float(rng.uniform(0.7, 1.1))
+        bg = bg * (1 - sc.skin_backdrop) + tone * sc.skin_backdrop
     if sc.distractors:
         bg = occluders.add_distractors(bg, sc.distractors, rng, exclude=(lo, hi, cam))
     img = fg * cov[..., None] + bg * (1 - cov[..., None])
@@ -335,8 +342,11 @@ def sample_look(rng: np.random.Generator) -> Look:
         iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
         teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
         shirt_color=tuple(rng.uniform(0.05, 0.9, 3)),
-        # Real necks show 0.5-1.5 U of skin below the chin, in a shadow of varying depth.
-        neck_length=float(rng.uniform(0.0, 1.2)), neck_shadow=float(rng.uniform(0.1, 0.6)))
+        # Real necks show 0.5-1.5 U of skin below the chin, in a shadow of varying depth (often
+        # none in frontal light), in the face's own skin.
+        neck_length=float(rng.uniform(0.0, 1.2)),
+        neck_shadow=float(rng.uniform(0.0, 0.1) if rng.random() < 0.3 else rng.uniform(0.1, 0.6)),
+        neck_tone=float(rng.uniform(0.85, 1.02)))
 
 
 def sample_face(rng: np.random.Generator) -> FaceParams:
@@ -357,7 +367,8 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
         background=str(rng.choice(["plain", "gradient", "clutter", "noise", "stripes", "mixed"], p=[0.08, 0.15, 0.3, 0.2, 0.07, 0.2])),
         distractors=int(rng.integers(1, 3)) if rng.random() < 0.12 else 0,
         glasses=bool(rng.random() < 0.18), glasses_color=tuple(rng.uniform(0, 0.6, 3)), glasses_shape=float(rng.random()),
-        hand=bool(rng.random() < 0.1), bars=int(rng.integers(1, 3)) if rng.random() < 0.1 else 0)
+        hand=bool(rng.random() < 0.1), bars=int(rng.integers(1, 3)) if rng.random() < 0.1 else 0,
+        skin_backdrop=float(rng.uniform(0.4, 0.85)) if rng.random() < 0.25 else 0.0)
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll,
                       camera_distance=float(np.exp(rng.uniform(np.log(4.5), np.log(25.0)))),
                       seed=int(rng.integers(2**31)))
