@@ -39,24 +39,31 @@ def run(server, main, fps=200.0):
         return asyncio.run(main())
 
 
+class CancelAfter:
+    """An on_frame that keeps ``key(frame)`` and cancels its listener after ``n`` frames."""
+
+    def __init__(self, n, key=lambda f: f):
+        self.n, self.key, self.items, self.listener = n, key, [], None
+
+    def __call__(self, frame):
+        self.items.append(self.key(frame))
+        if len(self.items) == self.n:
+            self.listener.cancel()
+
+
 def test_listen_calls_back_with_typed_frames_until_cancelled(server):
     stats = Subscription()
 
     async def main():
-        frames = []
+        on_frame = CancelAfter(10)
         async with AsyncClient(port=server.port) as c:
-            def on_frame(f):
-                frames.append(f)
-                if len(frames) == 10:
-                    listener.cancel()
-
-            listener = await c.listen(on_frame, stats=stats)
+            listener = on_frame.listener = await c.listen(on_frame, stats=stats)
             assert isinstance(listener, Listener) and listener.stats is stats
             await asyncio.wait_for(listener.wait(), 10)
             assert listener.done
             assert await until(lambda: subscriptions(server) == 0)   # the cancel reached the server
             assert (await c.health())["status"] == "UNKNOWN"          # the connection is still usable
-        return frames
+        return on_frame.items
 
     frames = run(server, main)
     assert len(frames) == 10                      # nothing after cancel()
@@ -68,16 +75,11 @@ def test_listen_calls_back_with_typed_frames_until_cancelled(server):
 
 def test_queue_policy_calls_back_for_every_frame_in_order(server):
     async def main():
-        ids = []
+        on_frame = CancelAfter(30, key=lambda f: f.frame_id)
         async with AsyncClient(port=server.port) as c:
-            def on_frame(f):
-                ids.append(f.frame_id)
-                if len(ids) == 30:
-                    listener.cancel()
-
-            listener = await c.listen(on_frame, policy="queue")
-            await asyncio.wait_for(listener.wait(), 10)
-        return ids
+            on_frame.listener = await c.listen(on_frame, policy="queue")
+            await asyncio.wait_for(on_frame.listener.wait(), 10)
+        return on_frame.items
 
     ids = run(server, main, fps=500.0)
     assert ids == list(range(ids[0], ids[0] + 30))
