@@ -16,10 +16,10 @@ import numpy as np
 
 from facemocap.protocol.frame import Frame
 from facemocap.server.crop import box_of, crop_for_points
-from facemocap.server.detect import CascadeDetector, DetectorOptions, crop_for_box
+from facemocap.server.detect import CascadeDetector, Detection, DetectorOptions, crop_for_box
 from facemocap.server.features import FEATURE_NAMES, FeatureExtractor, FeatureOptions
 from facemocap.server.filters import DEFAULT_FILTER, make_filter
-from facemocap.server.landmarks import LandmarkModel, ModelUnavailable
+from facemocap.server.landmarks import LandmarkModel, LandmarkResult, ModelUnavailable
 from facemocap.server.pose import PoseEstimator, PoseOptions
 
 log = logging.getLogger(__name__)
@@ -55,6 +55,31 @@ def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirr
     return confirm
 
 
+# Initial crops tried around a detection, as multiples of the crop its box maps to. The cascade
+# often boxes only part of a face (most gross failures on renders had a box of about half the face's
+# side), and refining from a crop that shows part of a face does not grow it back. Chosen on the
+# 300 held-out renders (tools/synth_set.py, model v0.3.0, detect mode, faces found): NME mean
+# 9.46 -> 5.62%, median 4.22 -> 4.17%, faces over 15%: 19 -> 9; tried (0.75, 1, 1.35) 8.01%,
+# (1, 1.5, 2.2) 5.85%, (0.8, 1, 1.5, 2.2) 5.70%, (1, 2) 7.62%.
+ACQUIRE_SCALES = (1.0, 1.6, 2.5)
+
+
+def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refine: int, mirror: bool,
+            scales: tuple[float, ...] = ACQUIRE_SCALES) -> LandmarkResult:
+    """Landmarks for a confirmed detection: from its crop and from larger ones (``scales``), each
+    re-cropped ``refine`` times from its own points; the most confident wins (ties: the earlier)."""
+    center, size, angle = crop_for_box(detection.box, model.info.crop_scale, detection.kind)
+    best = None
+    for s in scales:
+        result = (detection.confirmation if s == 1.0 and detection.confirmation is not None
+                  else model.predict(image, center, size * s, angle, mirror=mirror))
+        for _ in range(refine):
+            result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
+        if best is None or result.face_confidence > best.face_confidence:
+            best = result
+    return best
+
+
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
                         refine: int | None = None, acquire_threshold: float = ACQUIRE_THRESHOLD,
@@ -71,25 +96,23 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
 
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
-    Default: 2 after a detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py,
+    After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
+    detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py,
     300 faces, model v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box
     6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
-    box_given = box is not None
     if box is None:
         detections = (detector or CascadeDetector()).detect(image, confirmed_by(model, image, acquire_threshold, mirror))
         if not detections:
             return StillResult(None, None)
-        box, result = detections[0].box, detections[0].confirmation
+        box = detections[0].box
+        result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
     else:
         result = model.predict(image, *crop_for_face_box(box, scale), mirror=mirror)
-    if refine is None:
-        refine = 1 if box_given else 2
-    for _ in range(max(0, refine)):
-        center, size, angle = crop_for_points(result.points, scale)
-        result = model.predict(image, center, size, angle, mirror=mirror)
+        for _ in range(1 if refine is None else max(0, refine)):
+            result = model.predict(image, *crop_for_points(result.points, scale), mirror=mirror)
     return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
 
 
@@ -110,6 +133,11 @@ class PipelineOptions:
     track_threshold: float = 0.5           # face confidence below this: the track is lost
     acquire_threshold: float = ACQUIRE_THRESHOLD   # ... and a fresh detection below this is not a face
     refine_on_acquire: bool = True         # after a detection, re-crop once from the first points
+    # First crops tried around a detection (``acquire``). The still-image path tries ACQUIRE_SCALES;
+    # the tracker only the detector's own: with ACQUIRE_SCALES the synthetic source measured the same
+    # (one acquisition) and the Hamilton clip (v0.3.0) got its face back 2 frames after its first cut
+    # instead of 8 but lost it for longer later (face rate 86.6 -> 85.5%).
+    acquire_scales: tuple[float, ...] = (1.0,)
     min_inside: float = 0.5                # the face box must be at least this much inside the image
     # Read every crop and its mirror, averaged (LandmarkModel.predict): +0.26 ms per frame. On the
     # synthetic source (measure synthetic, one loop, v0.3.0): landmark NME median 4.74 -> 4.58%,
@@ -293,9 +321,7 @@ class Pipeline:
             if found is None:
                 return
             t = self._clock()
-            result = found.confirmation
-            if o.refine_on_acquire:
-                result = model.predict(image, *crop_for_points(result.points, scale), mirror=o.mirror)
+            result = acquire(model, image, found, int(o.refine_on_acquire), o.mirror, o.acquire_scales)
             timings["landmarks"] += (self._clock() - t) / 1e6
             if result.face_confidence < o.acquire_threshold or not self._inside(result.points, w, h):
                 return

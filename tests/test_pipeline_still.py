@@ -48,3 +48,45 @@ def test_detected_face_gets_points_near_it(model, shared_data):
     bx0, by0, bx1, by1 = r.box
     cx, cy = r.points.mean(axis=0)
     assert bx0 < cx < bx1 and by0 < cy < by1
+
+
+class CropSizeModel:
+    """A stand-in model whose face confidence peaks for crops of side ``best`` (a face that size):
+    it answers a mean face filling each crop and logs the crops it was asked for."""
+
+    class info:
+        crop_scale = 1.5
+
+    def __init__(self, best: float):
+        self.best, self.sizes = best, []
+
+    def predict(self, image, center, size, angle, mirror=False):
+        from facemocap.server.landmarks import LandmarkResult
+        self.sizes.append(size)
+        unit = np.array([[np.cos(t), np.sin(t)] for t in np.linspace(0, 2 * np.pi, 68, endpoint=False)])
+        points = np.asarray(center) + unit * size / 3       # a landmark box of size / 1.5
+        return LandmarkResult(points.astype(np.float32), np.ones(68, np.float32),
+                              float(np.exp(-abs(np.log(size / self.best)))))
+
+
+def test_acquire_tries_larger_first_crops_and_keeps_the_most_confident():
+    from facemocap.server.detect import Detection, crop_for_box
+    from facemocap.server.pipeline import acquire
+    box = (100.0, 100.0, 160.0, 160.0)
+    base = crop_for_box(box, 1.5)[1]
+    image = np.zeros((480, 640, 3), np.uint8)
+    model = CropSizeModel(best=1.6 * base)                   # the face is larger than the box says
+    first = model.predict(image, *crop_for_box(box, 1.5))
+    model.sizes.clear()
+    result = acquire(model, image, Detection(box, 3, confirmation=first), refine=1, mirror=False,
+                     scales=(1.0, 1.6, 2.5))
+    # the detection's own first pass is reused; each other scale costs a first pass, each one a refinement
+    assert model.sizes == pytest.approx([base, 1.6 * base, 1.6 * base, 2.5 * base, 2.5 * base], rel=1e-6)
+    assert result.face_confidence == pytest.approx(1.0)
+    assert np.ptp(result.points[:, 0]) == pytest.approx(1.6 * base / 1.5, rel=1e-3)
+    # a face the size the box says: the detector's crop wins, and one scale is the old behaviour
+    model = CropSizeModel(best=base)
+    assert acquire(model, image, Detection(box, 3), 0, False).face_confidence == pytest.approx(1.0)
+    model.sizes.clear()
+    acquire(model, image, Detection(box, 3), 2, False, scales=(1.0,))
+    assert len(model.sizes) == 3
