@@ -82,6 +82,11 @@ class CascadeDetector:
         self._misses = 0
         self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
 
+    def reset(self) -> None:
+        """Forget the misses so far: the next ``detect`` runs the profile pass if the frontal finds
+        nothing (``profile_every`` spaces it out over consecutive video frames only)."""
+        self._misses = 0
+
     def gray(self, image: np.ndarray) -> np.ndarray:
         g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
         if self.options.equalize == "hist":

@@ -234,6 +234,18 @@ class LandmarkModel:
         tensor = x[None, None] if x.ndim == 2 else x[None]
         return np.ascontiguousarray(tensor), m
 
+    def face_confidences(self, image: np.ndarray, crops: list[tuple[tuple[float, float], float]],
+                         batch: int = 64) -> np.ndarray:
+        """The face confidence of each square, upright crop (center, size): the face network alone,
+        in batches (a search over many crops; ``predict`` reads one crop fully)."""
+        out = []
+        for i in range(0, len(crops), batch):
+            x = np.concatenate([self.prepare(image, c, s, 0.0)[0] for c, s in crops[i:i + batch]])
+            _, confidence = self._session.run(self._outputs, {self._input: x})
+            confidence = np.asarray(confidence, np.float32).reshape(len(x), -1)
+            out.append(np.clip(confidence.mean(axis=1), 0.0, 1.0))
+        return np.concatenate(out) if out else np.zeros(0, np.float32)
+
     def predict(self, image: np.ndarray, center: tuple[float, float], size: float, angle: float = 0.0,
                 mirror: bool = False) -> LandmarkResult:
         """68 landmarks (image pixels) for the face in the crop (center, size, angle_deg). ``mirror``: also

@@ -80,10 +80,47 @@ def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refin
     return best
 
 
+# When the cascade finds no face in a still image, the face model looks for one itself: square
+# crops of SEARCH_SIZES x the image's short side on a grid of a quarter crop (about 260 crops for a
+# square image, 0.1-0.2 s), the most confident one, then kept only if its mirrored first pass and
+# both refinements all stay at or above SEARCH_THRESHOLD. On the 300 held-out renders the cascade
+# missed 69 faces: all 69 found (NME mean 13.3%, median 7.8%); detect-mode mean 16.67 -> 8.24%.
+# Face-free images (60 rendered backgrounds): the best crop alone reached 0.94 at the 99th
+# percentile, the minimum over the three passes never reached 0.8 (faces: 0.999 and up).
+SEARCH_SIZES = (1.0, 0.7, 0.5, 0.35, 0.25)
+SEARCH_THRESHOLD = 0.9
+
+
+def search_face(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
+                threshold: float = SEARCH_THRESHOLD) -> tuple[LandmarkResult, tuple] | None:
+    """(landmarks, the crop's box) of the most face-like crop of the image, or None (see SEARCH_SIZES)."""
+    h, w = image.shape[:2]
+    crops = []
+    for f in SEARCH_SIZES:
+        side = f * min(h, w)
+        ys = np.arange(side / 2, h - side / 2 + 1e-6, side / 4) if h > side else [h / 2]
+        xs = np.arange(side / 2, w - side / 2 + 1e-6, side / 4) if w > side else [w / 2]
+        crops += [((float(x), float(y)), float(side)) for y in ys for x in xs]
+    if not crops:
+        return None
+    confidences = model.face_confidences(image, crops)
+    (cx, cy), side = crops[int(np.argmax(confidences))]
+    if confidences.max() < threshold:
+        return None
+    result = model.predict(image, (cx, cy), side, 0.0, mirror=mirror)
+    for _ in range(refine):
+        if result.face_confidence < threshold:
+            return None
+        result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
+    if result.face_confidence < threshold:
+        return None
+    return result, (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)
+
+
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
                         refine: int | None = None, acquire_threshold: float = ACQUIRE_THRESHOLD,
-                        mirror: bool = True) -> StillResult:
+                        mirror: bool = True, search: bool = True) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
     A detection counts only if the model's face confidence on its crop reaches ``acquire_threshold``
@@ -97,16 +134,24 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
     After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
-    detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py,
+    detection, 1 for a given box. ``search``: when the cascade finds nothing, the face model
+    searches the image (``search_face``; never with a placeholder model, whose confidence means
+    nothing). Chosen on held-out renders (tools/synth_set.py,
     300 faces, model v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box
     6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
     if box is None:
-        detections = (detector or CascadeDetector()).detect(image, confirmed_by(model, image, acquire_threshold, mirror))
+        detector = detector or CascadeDetector()
+        detector.reset()                          # each photo is a new scene (see profile_every)
+        detections = detector.detect(image, confirmed_by(model, image, acquire_threshold, mirror))
         if not detections:
-            return StillResult(None, None)
+            found = search_face(model, image, mirror=mirror) if search and not model.info.placeholder else None
+            if found is None:
+                return StillResult(None, None)
+            result, box = found
+            return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
         box = detections[0].box
         result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
     else:

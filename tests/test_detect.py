@@ -99,3 +99,17 @@ def test_confirm_is_offered_at_most_max_candidates_per_pass():
     calls = []
     out = det._accept([Detection(b, 1.0) for b in boxes], lambda d: calls.append(d.box))
     assert out == [] and calls == [boxes[4], boxes[3]]       # largest first, two tries
+
+
+def test_reset_lets_the_next_detect_run_the_profile_pass():
+    d = CascadeDetector(DetectorOptions(profile_every=3))
+    blank = np.full((120, 160), 90, np.uint8)
+    calls = []
+    run = d._run
+    d._run = lambda cascade, g, m, s, kind, nb: calls.append(kind) or run(cascade, g, m, s, kind, nb)
+    d.detect(blank)
+    d.detect(blank)                       # a miss just before: the profile pass is skipped
+    assert calls.count("profile") == 1
+    d.reset()
+    d.detect(blank)
+    assert calls.count("profile") == 2

@@ -90,3 +90,36 @@ def test_acquire_tries_larger_first_crops_and_keeps_the_most_confident():
     model.sizes.clear()
     acquire(model, image, Detection(box, 3), 2, False, scales=(1.0,))
     assert len(model.sizes) == 3
+
+
+@pytest.fixture(scope="module")
+def packaged():
+    return LandmarkModel.load()
+
+
+def test_face_confidences_match_predict(packaged):
+    from facemocap.tools.synth_set import faces
+    _, _, image, points, _ = next(iter(faces(1)))
+    from facemocap.server.crop import crop_for_points
+    crops = [crop_for_points(points, 1.5)[:2], ((40.0, 40.0), 60.0)]
+    confidences = packaged.face_confidences(image, crops)
+    assert confidences.shape == (2,)
+    for (center, size), c in zip(crops, confidences):
+        assert c == pytest.approx(packaged.predict(image, center, size, 0.0).face_confidence, abs=1e-5)
+    assert confidences[0] > 0.9 > confidences[1]      # the face's crop vs a corner of background
+
+
+def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(packaged):
+    from facemocap.server.detect import CascadeDetector
+    from facemocap.server.pipeline import confirmed_by, search_face
+    from facemocap.tools.evaluate import point_errors
+    from facemocap.tools.synth_set import faces
+    *_, (_, _, image, points, extra) = faces(6)              # held-out render 5: yaw -47 deg
+    assert not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))   # the premise
+    r = landmarks_for_image(image, model=packaged)
+    assert r.points is not None and point_errors(r.points, points).mean() < 0.08
+    assert landmarks_for_image(image, model=packaged, search=False).points is None
+    rng = np.random.default_rng(0)
+    for blank in (np.full((240, 320, 3), 127, np.uint8), rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)):
+        assert search_face(packaged, blank) is None
+        assert landmarks_for_image(blank, model=packaged).points is None
