@@ -82,11 +82,12 @@ def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refin
 
 # When the cascade finds no face in a still image, the face model looks for one itself: square
 # crops of SEARCH_SIZES x the image's short side on a grid of a quarter crop (about 260 crops for a
-# square image, 0.1-0.2 s), the most confident one, then kept only if its mirrored first pass and
-# both refinements all stay at or above SEARCH_THRESHOLD. On the 300 held-out renders the cascade
-# missed 69 faces: all 69 found (NME mean 13.3%, median 7.8%); detect-mode mean 16.67 -> 8.24%.
-# Face-free images (60 rendered backgrounds): the best crop alone reached 0.94 at the 99th
-# percentile, the minimum over the three passes never reached 0.8 (faces: 0.999 and up).
+# square image: median 79 ms for 320x320, 120 ms for 640x480, one thread), the most confident one,
+# kept only if its mirrored first pass and both refinements all stay at or above SEARCH_THRESHOLD.
+# On the 300 held-out renders the cascade missed 69 faces: all 69 found (NME mean 13.3%, median
+# 7.8%); detect-mode mean 16.67 -> 8.24%. Face-free images (60 rendered backgrounds): the best crop
+# alone reached 0.94 at the 99th percentile, the minimum over the three passes never reached 0.8
+# (faces: 0.999 and up).
 SEARCH_SIZES = (1.0, 0.7, 0.5, 0.35, 0.25)
 SEARCH_THRESHOLD = 0.9
 
