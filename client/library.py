@@ -148,6 +148,8 @@ class _Core:
                                                 None if timeout is None else max(0, int(timeout * 1000)))
         except ProtocolUsageError as e:
             raise RpcError(StatusCode.UNAVAILABLE, str(e)) from None
+        if method == "frames.subscribe":   # its DATA stays bytes: the frame codec decodes it in one typed pass
+            self.proto.raw_streams.add(sid)
         call = _Call(sid, method)
         self.calls[sid] = call
         return call, data
@@ -205,6 +207,13 @@ class _Flow:
             return 0
         n, self.owed = self.owed, 0
         return n
+
+    def next_frame(self, codec: FrameCodec, call: _Call) -> tuple[Frame, int]:
+        """The frame to hand out now, decoded first (its latency excludes the credit), and the credit
+        to send back (0: none yet, or the stream has ended)."""
+        frame = _decode(codec, self.take(call))
+        grant = self.grant()
+        return frame, 0 if call.done else grant
 
 
 def _subscribe_params(policy: str, fields: list[str] | None, max_rate: float | None, preview: bool,
@@ -495,7 +504,6 @@ class Client(_ConnectionFacts):
         codec = self.codec
         core = self._require()
         call, data = core.start("frames.subscribe", params, None)
-        core.proto.raw_streams.add(call.stream_id)
         flow = _Flow(policy, params["credits"], sub)
         self._send(data)
         try:
@@ -508,9 +516,8 @@ class Client(_ConnectionFacts):
                     while call.items and core.failure is None and self._readable():
                         self._pump(None, wait=False)
                 if call.items:
-                    frame = _decode(codec, flow.take(call))   # first: the frame's latency excludes the credit
-                    grant = flow.grant()
-                    if grant and not call.done:
+                    frame, grant = flow.next_frame(codec, call)
+                    if grant:
                         self._send(core.proto.send_credit(call.stream_id, grant))
                     yield frame
                 elif call.done:
@@ -588,8 +595,7 @@ class Listener:
         self.stats = flow.sub
         self._client, self._core, self._call = client, core, call
         self._codec, self._flow, self._on_frame = codec, flow, on_frame
-        self._loop = asyncio.get_running_loop()
-        self._ended: asyncio.Future = self._loop.create_future()
+        self._ended: asyncio.Future = asyncio.get_running_loop().create_future()
 
     @property
     def done(self) -> bool:
@@ -611,12 +617,8 @@ class Listener:
             return
         try:
             while call.items and not self._ended.done():    # "latest" takes the newest at once
-                frame = _decode(self._codec, self._flow.take(call))
-                grant = self._flow.grant()
-                if grant and not call.done:
-                    # After this loop pass, as in subscribe(): other listeners read by the same pass
-                    # get their frame before this send.
-                    self._loop.call_soon(self._client._write, self._core.proto.send_credit(call.stream_id, grant))
+                frame, grant = self._flow.next_frame(self._codec, call)
+                self._client._credit_later(self._core, call, grant)
                 self._on_frame(frame)
             if call.done:
                 self._end(call.error)
@@ -765,12 +767,21 @@ class AsyncClient(_ConnectionFacts):
         way to consume frames in Python. Same options as ``subscribe``, except reconnecting: when
         the connection is lost, ``wait()`` raises UNAVAILABLE and you listen again."""
         params = _subscribe_params(policy, fields, max_rate, preview, window, queue_size)
-        codec = await self.codec()
-        call = self._start("frames.subscribe", params, None)
-        self._core.proto.raw_streams.add(call.stream_id)
-        flow = _Flow(policy, params["credits"], stats if stats is not None else Subscription())
+        codec, call, flow = await self._open_frames(params, stats if stats is not None else Subscription())
         call.listener = Listener(self, self._core, call, codec, flow, on_frame)
         return call.listener
+
+    async def _open_frames(self, params: dict, sub: Subscription) -> tuple[FrameCodec, _Call, _Flow]:
+        """A new frames.subscribe stream: the codec, its call and its credit flow (listen and subscribe)."""
+        codec = await self.codec()
+        call = self._start("frames.subscribe", params, None)
+        return codec, call, _Flow(params["policy"], params["credits"], sub)
+
+    def _credit_later(self, core: _Core, call: _Call, n: int) -> None:
+        """CREDIT n, written after this loop pass: the other subscriptions woken by the same frame
+        decode it first instead of waiting behind this send (tens of µs)."""
+        if n:
+            asyncio.get_running_loop().call_soon(self._write, core.proto.send_credit(call.stream_id, n))
 
     async def subscribe(self, policy: str = "latest", fields: list[str] | None = None,
                         max_rate: float | None = None, preview: bool = False, window: int = DEFAULT_WINDOW,
@@ -785,21 +796,13 @@ class AsyncClient(_ConnectionFacts):
             try:
                 # One generator for the whole stream (not one wrapping another): every frame passes
                 # through a single async-generator frame.
-                codec = await self.codec()
-                call = self._start("frames.subscribe", params, None)
-                self._core.proto.raw_streams.add(call.stream_id)
-                flow = _Flow(policy, params["credits"], sub)
+                codec, call, flow = await self._open_frames(params, sub)
                 while True:
                     while not call.items and not call.done:
                         await _news(call)
                     if call.items:
-                        frame = _decode(codec, flow.take(call))
-                        grant = flow.grant()
-                        if grant and not call.done:
-                            # Written after this loop pass: the other subscriptions woken by the same
-                            # frame decode it first instead of waiting behind this send (tens of µs).
-                            asyncio.get_running_loop().call_soon(
-                                self._write, self._core.proto.send_credit(call.stream_id, grant))
+                        frame, grant = flow.next_frame(codec, call)
+                        self._credit_later(self._core, call, grant)
                         yield frame
                     elif call.error is not None:
                         raise call.error
