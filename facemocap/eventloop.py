@@ -14,22 +14,17 @@ from typing import Any, Coroutine
 EVENT_LOOPS = ("auto", "uvloop", "asyncio")
 
 
-def _uvloop():
-    try:
-        import uvloop
-    except ImportError:
-        return None
-    return uvloop
-
-
 def new_event_loop(kind: str = "auto") -> asyncio.AbstractEventLoop:
     """A new loop: "uvloop", "asyncio", or "auto" (uvloop when installed)."""
     if kind not in EVENT_LOOPS:
         raise ValueError(f"event loop must be one of {EVENT_LOOPS}, got {kind!r}")
-    uvloop = _uvloop() if kind != "asyncio" else None
-    if uvloop is None:
+    if kind == "asyncio":
+        return asyncio.new_event_loop()
+    try:
+        import uvloop
+    except ImportError:
         if kind == "uvloop":
-            raise RuntimeError("uvloop is not installed (pip install uvloop; there is none for Windows)")
+            raise RuntimeError("uvloop is not installed (pip install uvloop; there is none for Windows)") from None
         return asyncio.new_event_loop()
     return uvloop.new_event_loop()
 

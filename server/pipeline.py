@@ -55,6 +55,15 @@ def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirr
     return confirm
 
 
+def passes(model: LandmarkModel, image: np.ndarray, result: LandmarkResult, refine: int, mirror: bool):
+    """``result``, then each of ``refine`` re-crops from the previous points (levelled by the eye
+    line: the crop the tracker uses live), one at a time."""
+    yield result
+    for _ in range(refine):
+        result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
+        yield result
+
+
 # Initial crops tried around a detection, as multiples of the crop its box maps to. The cascade
 # often boxes only part of a face (most gross failures on renders had a box of about half the face's
 # side), and refining from a crop that shows part of a face does not grow it back. Chosen on the
@@ -71,10 +80,9 @@ def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refin
     center, size, angle = crop_for_box(detection.box, model.info.crop_scale, detection.kind)
     best = None
     for s in scales:
-        result = (detection.confirmation if s == 1.0 and detection.confirmation is not None
-                  else model.predict(image, center, size * s, angle, mirror=mirror))
-        for _ in range(refine):
-            result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
+        first = (detection.confirmation if s == 1.0 and detection.confirmation is not None
+                 else model.predict(image, center, size * s, angle, mirror=mirror))
+        *_, result = passes(model, image, first, refine, mirror)
         if best is None or result.face_confidence > best.face_confidence:
             best = result
     return best
@@ -102,19 +110,14 @@ def search_face(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror
         ys = np.arange(side / 2, h - side / 2 + 1e-6, side / 4) if h > side else [h / 2]
         xs = np.arange(side / 2, w - side / 2 + 1e-6, side / 4) if w > side else [w / 2]
         crops += [((float(x), float(y)), float(side)) for y in ys for x in xs]
-    if not crops:
-        return None
     confidences = model.face_confidences(image, crops)
     (cx, cy), side = crops[int(np.argmax(confidences))]
     if confidences.max() < threshold:
         return None
-    result = model.predict(image, (cx, cy), side, 0.0, mirror=mirror)
-    for _ in range(refine):
+    first = model.predict(image, (cx, cy), side, 0.0, mirror=mirror)
+    for result in passes(model, image, first, refine, mirror):     # every pass must stay face-like
         if result.face_confidence < threshold:
             return None
-        result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
-    if result.face_confidence < threshold:
-        return None
     return result, (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)
 
 
@@ -156,9 +159,8 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
         box = detections[0].box
         result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
     else:
-        result = model.predict(image, *crop_for_face_box(box, scale), mirror=mirror)
-        for _ in range(1 if refine is None else max(0, refine)):
-            result = model.predict(image, *crop_for_points(result.points, scale), mirror=mirror)
+        *_, result = passes(model, image, model.predict(image, *crop_for_face_box(box, scale), mirror=mirror),
+                            1 if refine is None else max(0, refine), mirror)
     return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
 
 
