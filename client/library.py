@@ -186,34 +186,31 @@ class _Flow:
         self.sub = sub
         self.owed = 0
 
-    def take(self, call: _Call) -> Any:
-        """The message to hand out now: under "latest" the newest (older ones are dropped), else the oldest."""
+    def next_frame(self, codec: FrameCodec, call: _Call) -> tuple[Frame, int]:
+        """The frame to hand out now, decoded (one typed pass over the raw DATA payload), and the
+        credit to send back (0 while a batch is still filling, or once the stream has ended).
+        Under "latest" the newest frame that has arrived (older ones are dropped), else the oldest."""
+        sub = self.sub
         if self.latest:
             n = len(call.items)
-            message = call.items[-1]
+            payload = call.items[-1]
             call.items.clear()
-            self.sub.dropped += n - 1
+            sub.dropped += n - 1
         else:
             n = 1
-            message = call.items.popleft()
-        self.sub.received += n
-        self.sub.yielded += 1
+            payload = call.items.popleft()
+        sub.received += n
+        sub.yielded += 1
+        try:
+            frame = codec.decode(payload)
+        except ValueError as e:
+            raise RpcError(StatusCode.DATA_LOSS, f"malformed frame from the server: {e}") from None
+        frame.t_received_ns = time.monotonic_ns()   # before the credit: the frame's latency excludes it
         self.owed += n
-        return message
-
-    def grant(self) -> int:
-        """Credit to send now (0 while a batch is still filling)."""
-        if self.owed < self.batch:
-            return 0
-        n, self.owed = self.owed, 0
-        return n
-
-    def next_frame(self, codec: FrameCodec, call: _Call) -> tuple[Frame, int]:
-        """The frame to hand out now, decoded first (its latency excludes the credit), and the credit
-        to send back (0: none yet, or the stream has ended)."""
-        frame = _decode(codec, self.take(call))
-        grant = self.grant()
-        return frame, 0 if call.done else grant
+        if self.owed < self.batch or call.done:
+            return frame, 0
+        grant, self.owed = self.owed, 0
+        return frame, grant
 
 
 def _subscribe_params(policy: str, fields: list[str] | None, max_rate: float | None, preview: bool,
@@ -228,16 +225,6 @@ def _subscribe_params(policy: str, fields: list[str] | None, max_rate: float | N
     if queue_size is not None:
         p["queue_size"] = int(queue_size)
     return p
-
-
-def _decode(codec: FrameCodec, payload: bytes) -> Frame:
-    """A frame from a raw DATA payload (subscriptions are ``raw_streams``: one typed decode pass)."""
-    try:
-        frame = codec.decode(payload)
-    except ValueError as e:
-        raise RpcError(StatusCode.DATA_LOSS, f"malformed frame from the server: {e}") from None
-    frame.t_received_ns = time.monotonic_ns()
-    return frame
 
 
 def _is_loopback(address: str) -> bool:
@@ -618,7 +605,8 @@ class Listener:
         try:
             while call.items and not self._ended.done():    # "latest" takes the newest at once
                 frame, grant = self._flow.next_frame(self._codec, call)
-                self._client._credit_later(self._core, call, grant)
+                if grant:
+                    self._client._credit_later(self._core, call, grant)
                 self._on_frame(frame)
             if call.done:
                 self._end(call.error)
@@ -780,8 +768,7 @@ class AsyncClient(_ConnectionFacts):
     def _credit_later(self, core: _Core, call: _Call, n: int) -> None:
         """CREDIT n, written after this loop pass: the other subscriptions woken by the same frame
         decode it first instead of waiting behind this send (tens of µs)."""
-        if n:
-            asyncio.get_running_loop().call_soon(self._write, core.proto.send_credit(call.stream_id, n))
+        asyncio.get_running_loop().call_soon(self._write, core.proto.send_credit(call.stream_id, n))
 
     async def subscribe(self, policy: str = "latest", fields: list[str] | None = None,
                         max_rate: float | None = None, preview: bool = False, window: int = DEFAULT_WINDOW,
@@ -802,7 +789,8 @@ class AsyncClient(_ConnectionFacts):
                         await _news(call)
                     if call.items:
                         frame, grant = flow.next_frame(codec, call)
-                        self._credit_later(self._core, call, grant)
+                        if grant:
+                            self._credit_later(self._core, call, grant)
                         yield frame
                     elif call.error is not None:
                         raise call.error
