@@ -126,6 +126,7 @@ class Identity:
     chin_depth: float = 1.0
     eye_asym: float = 0.0           # the image-right eye sits this much lower (U) than the left
     brow_asym: float = 0.0          # the image-right brow sits this much higher (U)
+    temples: float = 0.0            # the outline above the eyes narrowed by this fraction (0.6 U up and above)
 
 
 @dataclass
@@ -163,6 +164,11 @@ class HeadShape:
             if y > 0.6:
                 t = min(1.0, (y - 0.6) / 0.6)
                 scale *= (1 - t) * i.jaw_width + t * i.chin_width * i.jaw_width
+            if y < 0:
+                # Real faces narrow above the cheekbones (minimum frontal breadth ~112 mm against ~137 mm
+                # across the zygomatic arches, Farkas); a model that only saw straight temples places the
+                # jaw's ends low on real faces (docs/model.md, "What the errors say").
+                scale *= 1 - i.temples * min(1.0, -y / 0.6)
             width.append((below(y), w * scale * (1.04 if y > -0.4 else 1.0)))   # perspective narrows the outline
         self.y_bottom = Y_BOTTOM * fl
         self.y_top = Y_TOP * i.forehead

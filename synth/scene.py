@@ -281,7 +281,8 @@ def sample_identity(rng: np.random.Generator) -> Identity:
         nose_height=1 + _n(rng, 0.15), mouth_width=1 + _n(rng, 0.07), mouth_y=_n(rng, 0.03),
         upper_lip=1 + _n(rng, 0.2), lower_lip=1 + _n(rng, 0.2), brow_height=_n(rng, 0.03),
         brow_arch=1 + _n(rng, 0.25), brow_thickness=1 + _n(rng, 0.25), cheeks=1 + _n(rng, 0.4),
-        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02))
+        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02),
+        temples=float(rng.uniform(0.0, 0.3)))
 
 
 def sample_expression(rng: np.random.Generator) -> Expression:
