@@ -281,8 +281,7 @@ def sample_identity(rng: np.random.Generator) -> Identity:
         nose_height=1 + _n(rng, 0.15), mouth_width=1 + _n(rng, 0.07), mouth_y=_n(rng, 0.03),
         upper_lip=1 + _n(rng, 0.2), lower_lip=1 + _n(rng, 0.2), brow_height=_n(rng, 0.03),
         brow_arch=1 + _n(rng, 0.25), brow_thickness=1 + _n(rng, 0.25), cheeks=1 + _n(rng, 0.4),
-        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02),
-        temples=float(rng.uniform(0.0, 0.3)))
+        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02))
 
 
 def sample_expression(rng: np.random.Generator) -> Expression:
@@ -370,9 +369,11 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
         glasses=bool(rng.random() < 0.18), glasses_color=tuple(rng.uniform(0, 0.6, 3)), glasses_shape=float(rng.random()),
         hand=bool(rng.random() < 0.1), bars=int(rng.integers(1, 3)) if rng.random() < 0.1 else 0,
         skin_backdrop=float(rng.uniform(0.4, 0.85)) if rng.random() < 0.25 else 0.0)
-    return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll,
-                      camera_distance=float(np.exp(rng.uniform(np.log(4.5), np.log(25.0)))),
-                      seed=int(rng.integers(2**31)))
+    distance = float(np.exp(rng.uniform(np.log(4.5), np.log(25.0))))
+    seed = int(rng.integers(2**31))
+    # Drawn last, so that every other parameter of a sample is what it was before temples existed.
+    ident.temples = float(rng.uniform(0.0, 0.3))
+    return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
 
 
 def neutral_face() -> FaceParams:

@@ -114,7 +114,7 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     from facemocap.server.pipeline import confirmed_by, search_face
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, extra) = faces(6)              # held-out render 5: yaw -47 deg
+    *_, (_, _, image, points, extra) = faces(7)              # held-out render 6: yaw -31 deg
     assert not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))   # the premise
     r = landmarks_for_image(image, model=packaged)
     assert r.points is not None and point_errors(r.points, points).mean() < 0.08
@@ -123,3 +123,34 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     for blank in (np.full((240, 320, 3), 127, np.uint8), rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)):
         assert search_face(packaged, blank) is None
         assert landmarks_for_image(blank, model=packaged).points is None
+
+
+class OneBox:
+    """A stand-in detector that reports one fixed candidate, confirmed or not."""
+
+    def __init__(self, box):
+        self.box = box
+
+    def reset(self):
+        pass
+
+    def detect(self, image, confirm=None):
+        from facemocap.server.detect import Detection
+        return [Detection(self.box, 1.0)]
+
+
+def test_a_detection_the_model_is_unsure_of_is_checked_against_its_own_search(packaged, monkeypatch):
+    import facemocap.server.pipeline as pipeline
+    from facemocap.tools.evaluate import point_errors
+    from facemocap.tools.synth_set import faces
+    *_, (_, _, image, points, _) = faces(7)                  # the face the cascade misses (above)
+    corner = (2.0, 2.0, 50.0, 50.0)                          # a false positive far from it
+    wrong = landmarks_for_image(image, model=packaged, detector=OneBox(corner), search=False)
+    assert wrong.face_confidence < pipeline.SURE_THRESHOLD and point_errors(wrong.points, points).mean() > 0.3
+    r = landmarks_for_image(image, model=packaged, detector=OneBox(corner))
+    assert point_errors(r.points, points).mean() < 0.08 and r.face_confidence > wrong.face_confidence
+    # a detection of the face itself is sure enough: no search
+    calls = []
+    monkeypatch.setattr(pipeline, "search_face", lambda *a, **k: calls.append(1))
+    sure = landmarks_for_image(image, model=packaged, detector=OneBox(box_of(points)))
+    assert sure.face_confidence >= pipeline.SURE_THRESHOLD and not calls
