@@ -98,6 +98,11 @@ def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refin
 # (faces: 0.999 and up).
 SEARCH_SIZES = (1.0, 0.7, 0.5, 0.35, 0.25)
 SEARCH_THRESHOLD = 0.9
+# A confirmed detection whose acquired face confidence stays under this may be a cascade false
+# positive in a photo whose face the cascade missed: the search runs too, the more confident wins.
+# On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989 or more; with the
+# check, detect-mode NME mean 8.10 -> 7.41% (median 4.42 -> 4.42%).
+SURE_THRESHOLD = 0.99
 
 
 def search_face(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
@@ -138,9 +143,9 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
     After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
-    detection, 1 for a given box. ``search``: when the cascade finds nothing, the face model
-    searches the image (``search_face``; never with a placeholder model, whose confidence means
-    nothing). Chosen on held-out renders (tools/synth_set.py,
+    detection, 1 for a given box. ``search``: when the cascade finds nothing, or only a face the
+    model is not sure of (``SURE_THRESHOLD``), the face model searches the image (``search_face``;
+    never with a placeholder model, whose confidence means nothing). Chosen on held-out renders (tools/synth_set.py,
     300 faces, model v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box
     6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
     """
@@ -158,6 +163,10 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
             return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
         box = detections[0].box
         result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
+        if search and not model.info.placeholder and result.face_confidence < SURE_THRESHOLD:
+            found = search_face(model, image, mirror=mirror)
+            if found is not None and found[0].face_confidence > result.face_confidence:
+                result, box = found
     else:
         *_, result = passes(model, image, model.predict(image, *crop_for_face_box(box, scale), mirror=mirror),
                             1 if refine is None else max(0, refine), mirror)
