@@ -101,7 +101,7 @@ SEARCH_THRESHOLD = 0.9
 # A confirmed detection whose acquired face confidence stays under this may be a cascade false
 # positive in a photo whose face the cascade missed: the search runs too, the more confident wins.
 # On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989 or more; with the
-# check, detect-mode NME mean 8.10 -> 7.41% (median 4.42 -> 4.42%).
+# check, detect-mode NME mean 8.10 -> 7.41% (median unchanged, 4.42%).
 SURE_THRESHOLD = 0.99
 
 
@@ -145,9 +145,9 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
     detection, 1 for a given box. ``search``: when the cascade finds nothing, or only a face the
     model is not sure of (``SURE_THRESHOLD``), the face model searches the image (``search_face``;
-    never with a placeholder model, whose confidence means nothing). Chosen on held-out renders (tools/synth_set.py,
-    300 faces, model v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box
-    6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
+    never with a placeholder model, whose confidence means nothing). Chosen on held-out renders
+    (tools/synth_set.py, 300 faces, model v0.1.0; NME median detect 0/1/2/3 passes
+    13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
