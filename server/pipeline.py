@@ -155,18 +155,17 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
         detector = detector or CascadeDetector()
         detector.reset()                          # each photo is a new scene (see profile_every)
         detections = detector.detect(image, confirmed_by(model, image, acquire_threshold, mirror))
-        if not detections:
-            found = search_face(model, image, mirror=mirror) if search and not model.info.placeholder else None
-            if found is None:
-                return StillResult(None, None)
-            result, box = found
-            return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
-        box = detections[0].box
-        result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
-        if search and not model.info.placeholder and result.face_confidence < SURE_THRESHOLD:
+        result = None
+        if detections:
+            box = detections[0].box
+            result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
+        # No face, or one the model is not sure of: its own search runs, the more confident wins.
+        if search and not model.info.placeholder and (result is None or result.face_confidence < SURE_THRESHOLD):
             found = search_face(model, image, mirror=mirror)
-            if found is not None and found[0].face_confidence > result.face_confidence:
+            if found is not None and (result is None or found[0].face_confidence > result.face_confidence):
                 result, box = found
+        if result is None:
+            return StillResult(None, None)
     else:
         *_, result = passes(model, image, model.predict(image, *crop_for_face_box(box, scale), mirror=mirror),
                             1 if refine is None else max(0, refine), mirror)
