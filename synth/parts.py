@@ -138,7 +138,12 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     if look.hair_style == "bald":
         hair = hair * (np.abs(theta_deg) > 75)[None, :] * smoothstep(-0.9, -0.5, y)
     if look.hair_volume > 0:
-        thick = look.hair_volume * np.sqrt(hair) * (1 - 0.5 * smoothstep(0.2, 0.9, y))
+        # The shell rises over a distance about its own thickness inside the hairline, so its edge is
+        # a slope (a wall of that height splats into stripes), and thins towards the nape.
+        sigma = max(0.5 * look.hair_volume / coarse, 0.5)
+        inside = smoothstep(0.5, 1.0, cv2.GaussianBlur(hair.astype(np.float32), (0, 0), sigma, sigma,
+                                                        borderType=cv2.BORDER_REPLICATE))
+        thick = look.hair_volume * inside * (1 - 0.5 * smoothstep(0.2, 0.9, y))
         radial = np.stack([p[..., 0], -0.35 * smoothstep(0.0, -1.2, y), p[..., 2] - zc[:, None]], axis=-1)
         p = p + thick[..., None] * _unit(radial)
     normals = _grid_normals(p)

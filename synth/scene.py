@@ -336,7 +336,7 @@ def sample_look(rng: np.random.Generator) -> Look:
         lip_color=tuple(np.clip(lip, 0, 1)), lip_strength=float(rng.uniform(0.4, 0.9)),
         brow_color=tuple(np.clip(hair * rng.uniform(0.5, 1.0), 0, 1)), brow_density=float(rng.uniform(0.45, 1.0)),
         lashes=float(rng.uniform(0.2, 1.0)), hair_color=tuple(np.clip(hair, 0, 1)), hair_style=style,
-        hair_volume=float(rng.uniform(0.0, 0.16)), hairline=float(rng.uniform(-0.95, -0.62)),
+        hair_volume=float(rng.uniform(0.0, 0.35)), hairline=float(rng.uniform(-0.95, -0.62)),
         hair_recess=float(rng.uniform(0.0, 0.3)), hair_length=float(rng.uniform(0.6, 3.0)), hair_open=float(rng.uniform(68, 100)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
         iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
         iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
@@ -372,7 +372,7 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     distance = float(np.exp(rng.uniform(np.log(4.5), np.log(25.0))))
     seed = int(rng.integers(2**31))
     # Drawn last, so that every other parameter of a sample is what it was before temples existed.
-    ident.temples = float(rng.uniform(0.0, 0.3))
+    ident.temples = float(rng.uniform(0.0, 0.4))
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
 
 

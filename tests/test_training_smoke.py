@@ -92,6 +92,11 @@ def test_render_train_resume_export_load(tmp_path):
     assert meta["facemocap.training_data"].startswith("sha256:")
     assert json.loads((run / "lm.json").read_text())["training"]["steps"] == 4
 
+    # a later session fine-tunes from the shipped model alone (checkpoints stay out of git)
+    train_landmarks.main([f"--data={data}", f"--out={tmp_path / 'again'}", f"--init={run / 'lm.onnx'}",
+                          "--batch_size=8", "--eval_every_s=1e9", "--max_steps=1"])
+    assert torch.load(tmp_path / "again" / "ckpt.pt", weights_only=False)["step"] == 1
+
     model = LandmarkModel.load(run / "lm.onnx")             # the runtime reads our metadata
     image = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
     result = model.predict(image, (80, 60), 90.0, 0.0)
@@ -128,3 +133,21 @@ def test_eye_task_render_train_export_and_the_runtime_eye_stage(tmp_path):
     eye[36:48] = True
     assert np.array_equal(a[~eye], b[~eye]) and not np.array_equal(a[eye], b[eye])
     assert np.abs(b[eye] - a[eye]).max() < 60          # still around the eyes, not somewhere else
+
+
+def test_the_shipped_model_converts_back_to_a_trainable_net_that_computes_the_same():
+    from facemocap.server.landmarks import default_model_path
+    import onnxruntime as ort
+    rng = np.random.default_rng(1)
+    calibration = torch.from_numpy(rng.normal(0, 1, (32, 1, 80, 80)).astype(np.float32))
+    net = export_onnx.net_from_onnx(default_model_path(), calibration)
+    x = rng.normal(0, 1, (4, 1, 80, 80)).astype(np.float32)
+    want_pts, want_conf = ort.InferenceSession(str(default_model_path())).run(None, {"image": x})
+    with torch.no_grad():
+        pts, conf = train_landmarks.Exported(net.eval())(torch.from_numpy(x))
+        assert np.abs(pts.numpy() - want_pts).max() < 1e-4 and np.abs(conf.numpy() - want_conf).max() < 1e-4
+        # in training mode BatchNorm uses the batch's statistics: on the calibration batch that is the same
+        eval_pts, _ = net.eval()(calibration)
+        train_pts, _ = net.train()(calibration)
+    assert np.abs(train_pts.numpy() - eval_pts.numpy()).max() < 1e-4
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) > 10   # trainable as it was

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
+import onnx.numpy_helper
 import onnxruntime as ort
 import torch
 
@@ -103,6 +104,54 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
             "validation_synthetic": metrics, "training_data": recipe, "onnx_vs_torch_max_abs": diff}
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     return card
+
+
+def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
+    """The inverse of ``export``: a trainable LandmarkNet that computes what a shipped model does.
+
+    Checkpoints stay out of git, so the shipped ONNX is the one copy of the weights a later session
+    has. Export folds each BatchNorm into the convolution before it (conv weight and a bias); here
+    each convolution gets the folded weight back and each BatchNorm is set, from its input on the
+    ``calibration`` batch (N, 1, S, S; training crops), to normalise and then undo that exactly and
+    add the folded bias. Training from there moves on from the shipped function, batch statistics
+    included, instead of from an arbitrary re-parametrisation of it.
+    """
+    model = onnx.load(str(path))
+    weights = {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
+    meta = {p.key: p.value for p in model.metadata_props}
+    convs = [n for n in model.graph.node if n.op_type == "Conv"]
+    n_points = weights["net.mean_shape"].size // 2
+    first = weights[convs[0].input[1]].shape[0]
+    net = LandmarkNet(int(meta["facemocap.input_size"]), first / 16, n_points=n_points)
+    pairs = [(m, b) for m, b in zip(net.modules(), list(net.modules())[1:])
+             if isinstance(m, torch.nn.Conv2d) and isinstance(b, torch.nn.BatchNorm2d)]
+    if len(pairs) != len(convs):
+        raise ValueError(f"{path}: {len(convs)} convolutions, the network has {len(pairs)}")
+    state = net.state_dict()
+    for name in ("net.mean_shape", "net.points.weight", "net.points.bias", "net.conf.0.weight", "net.conf.0.bias",
+                 "net.conf.2.weight", "net.conf.2.bias"):
+        state[name[len("net."):]] = torch.from_numpy(weights[name].copy())
+    net.load_state_dict(state)
+
+    def calibrate(bn, inputs):     # runs as the calibration batch reaches this BatchNorm
+        z = inputs[0]
+        mean, var = z.mean((0, 2, 3)), z.var((0, 2, 3), unbiased=False)
+        bn.running_mean.copy_(mean)
+        bn.running_var.copy_(var)
+        bn.weight.data.copy_(torch.sqrt(var + bn.eps))
+        bn.bias.data.copy_(mean + bn.folded_bias)
+
+    hooks = []
+    with torch.no_grad():
+        for (conv, bn), node in zip(pairs, convs):
+            conv.weight.copy_(torch.from_numpy(weights[node.input[1]].copy()))
+            bn.folded_bias = torch.from_numpy(weights[node.input[2]].copy())
+            hooks.append(bn.register_forward_pre_hook(calibrate))
+        net.eval()(calibration)
+    for h, (_, bn) in zip(hooks, pairs):
+        h.remove()
+        del bn.folded_bias
+    return net
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -49,7 +49,8 @@ ckpt_every_s = 180.0
 reload_every_s = 120.0        # look for new shards this often
 log_every = 50
 seed = 0
-init = ""                     # fine-tune: start from this checkpoint's weights (fresh optimizer and schedule)
+init = ""                     # fine-tune: start from this checkpoint's (or shipped .onnx model's) weights,
+                              # with a fresh optimizer and schedule
 # -----------------------------------------------------------------------------
 
 MEAN, STD = 0.5, 0.25  # input = (pixel / 255 - MEAN) / STD
@@ -310,12 +311,23 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"no training shards in {data_dir / 'train'}")
     train = stack(train_shards)
     ckpt_path = out_dir / "ckpt.pt"
+    rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
         net = LandmarkNet(size, state["config"]["width"], n_points=spec["n_points"])
         net.load_state_dict(state["model"])
         step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
         print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
+    elif cfg["init"].endswith(".onnx"):
+        from facemocap.tools.export_onnx import net_from_onnx    # (export imports this module)
+        idx = rng0.integers(0, len(train["images"]), 256)
+        images, _ = augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng0,
+                            train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None,
+                            meta["crop_scale"], spec["flip"])
+        net = net_from_onnx(Path(cfg["init"]), to_tensor(images))
+        cfg["width"] = net.features[0][0].out_channels / 16      # what a resume rebuilds
+        state, step, elapsed, seen = None, 0, 0.0, 0
+        print(f"fine-tuning from {cfg['init']} (BatchNorm re-fitted on 256 training crops)", flush=True)
     elif cfg["init"]:
         start = torch.load(cfg["init"], map_location="cpu", weights_only=False)
         net = LandmarkNet(size, start["config"]["width"], n_points=spec["n_points"])
