@@ -151,3 +151,30 @@ def test_the_shipped_model_converts_back_to_a_trainable_net_that_computes_the_sa
         train_pts, _ = net.train()(calibration)
     assert np.abs(train_pts.numpy() - eval_pts.numpy()).max() < 1e-4
     assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in net.modules()) > 10   # trainable as it was
+
+
+def test_a_grown_net_starts_as_the_same_function_and_round_trips_through_onnx(tmp_path):
+    rng = np.random.default_rng(2)
+    net = train_landmarks.LandmarkNet(80)
+    for m in net.modules():                     # non-trivial BatchNorm statistics
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.2, 0.2), m.running_var.uniform_(0.5, 2.0)
+    big = net.eval().grown(2).eval()
+    x = torch.from_numpy(rng.normal(0, 1, (4, 1, 80, 80)).astype(np.float32))
+    with torch.no_grad():
+        assert torch.allclose(net(x)[0], big(x)[0], atol=1e-6)
+        for m in big.modules():                 # now let the new blocks do something
+            if isinstance(m, torch.nn.BatchNorm2d) and not m.weight.abs().sum():
+                m.weight.fill_(0.3)
+        want = big(x)
+    assert big.extra == 2 and not torch.allclose(want[0], net(x)[0], atol=1e-4)
+    path = tmp_path / "big.onnx"
+    torch.onnx.export(train_landmarks.Exported(big), (x[:1],), str(path), input_names=["image"],
+                      output_names=["landmarks", "confidence"], opset_version=17, dynamo=False,
+                      dynamic_axes={"image": {0: "N"}})
+    model = onnx.load(str(path))
+    model.metadata_props.add(key="facemocap.input_size", value="80")
+    onnx.save(model, str(path))
+    back = export_onnx.net_from_onnx(path, torch.from_numpy(rng.normal(0, 1, (16, 1, 80, 80)).astype(np.float32)))
+    with torch.no_grad():
+        assert back.extra == 2 and torch.allclose(back.eval()(x)[0], want[0], atol=1e-4)

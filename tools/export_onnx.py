@@ -37,7 +37,8 @@ TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confide
 def load_checkpoint(path: Path) -> tuple[LandmarkNet, dict]:
     state = torch.load(path, map_location="cpu", weights_only=False)
     n_points = TASKS[state.get("task", "face")]["n_points"]
-    net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=n_points)
+    net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=n_points,
+                      extra=state["config"].get("extra", 0))
     net.load_state_dict(state["model"])
     return net.eval(), state
 
@@ -106,6 +107,9 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
     return card
 
 
+BASE_CONVS = 18   # convolutions of a LandmarkNet without extra blocks: stem, 8 separable blocks (2 each), squeeze
+
+
 def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
     """The inverse of ``export``: a trainable LandmarkNet that computes what a shipped model does.
 
@@ -118,15 +122,26 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
     """
     model = onnx.load(str(path))
     weights = {t.name: onnx.numpy_helper.to_array(t) for t in model.graph.initializer}
+    for node in model.graph.node:        # the exporter shares equal tensors through Identity nodes
+        if node.op_type == "Identity" and node.input[0] in weights:
+            weights[node.output[0]] = weights[node.input[0]]
     meta = {p.key: p.value for p in model.metadata_props}
     convs = [n for n in model.graph.node if n.op_type == "Conv"]
     n_points = weights["net.mean_shape"].size // 2
     first = weights[convs[0].input[1]].shape[0]
-    net = LandmarkNet(int(meta["facemocap.input_size"]), first / 16, n_points=n_points)
-    pairs = [(m, b) for m, b in zip(net.modules(), list(net.modules())[1:])
-             if isinstance(m, torch.nn.Conv2d) and isinstance(b, torch.nn.BatchNorm2d)]
-    if len(pairs) != len(convs):
-        raise ValueError(f"{path}: {len(convs)} convolutions, the network has {len(pairs)}")
+    extra, rest = divmod(len(convs) - BASE_CONVS, 4)      # a Residual block has 2 convs, at 2 places
+    if rest or extra < 0:
+        raise ValueError(f"{path}: {len(convs)} convolutions is not a LandmarkNet")
+    net = LandmarkNet(int(meta["facemocap.input_size"]), first / 16, n_points=n_points, extra=extra)
+    bn_after = {m: b for m, b in zip(net.modules(), list(net.modules())[1:])
+                if isinstance(m, torch.nn.Conv2d) and isinstance(b, torch.nn.BatchNorm2d)}
+    order = []                                                 # the convolutions in the order they run
+    hooks = [conv.register_forward_hook(lambda m, *_: order.append(m)) for conv in bn_after]
+    with torch.no_grad():
+        net.eval()(torch.zeros(1, 1, net.input_size, net.input_size))
+    for h in hooks:
+        h.remove()
+    pairs = [(conv, bn_after[conv]) for conv in order]
     state = net.state_dict()
     for name in ("net.mean_shape", "net.points.weight", "net.points.bias", "net.conf.0.weight", "net.conf.0.bias",
                  "net.conf.2.weight", "net.conf.2.bias"):

@@ -43,6 +43,7 @@ eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps ar
 lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower lid points, see lid_gap_loss)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
 width = 1.0                   # channel multiplier of the network
+extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
 threads = 2                   # torch threads (the machine has 2 cores)
 eval_every_s = 150.0
 ckpt_every_s = 180.0
@@ -67,6 +68,19 @@ def separable(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
     return nn.Sequential(conv_bn(cin, cin, 3, stride, cin), conv_bn(cin, cout, 1))
 
 
+class Residual(nn.Module):
+    """x + (depthwise 3x3, pointwise 1x1, BN) of x, then ReLU. The last BN starts at zero, so a block
+    added to a trained net starts as the identity and the grown net computes what the old one did."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.body = nn.Sequential(conv_bn(c, c, 3, 1, c), nn.Conv2d(c, c, 1, bias=False), nn.BatchNorm2d(c))
+        nn.init.zeros_(self.body[2].weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.body(x))
+
+
 class LandmarkNet(nn.Module):
     """Gray crop -> 68 points (crop-normalised, 0..1) and a face-in-crop confidence logit.
 
@@ -76,8 +90,9 @@ class LandmarkNet(nn.Module):
     """
 
     def __init__(self, input_size: int = 80, width: float = 1.0, mean_shape: np.ndarray | None = None,
-                 n_points: int = 68):
+                 n_points: int = 68, extra: int = 0):
         super().__init__()
+        self.input_size, self.width, self.extra = input_size, width, extra
         c = [max(8, int(round(x * width))) for x in (16, 32, 64, 128, 256)]
         self.features = nn.Sequential(
             conv_bn(1, c[0], 3, 2),
@@ -86,6 +101,10 @@ class LandmarkNet(nn.Module):
             separable(c[2], c[3], 2), separable(c[3], c[3]), separable(c[3], c[3]),
             separable(c[3], c[4]),
         )
+        # `extra` residual blocks at S/8 (c[2]) and at S/16 (c[4]): depth that can be added to a trained
+        # net (see Residual); apart so that the original layers keep their names.
+        self.extra_mid = nn.Sequential(*[Residual(c[2]) for _ in range(extra)])
+        self.extra_end = nn.Sequential(*[Residual(c[4]) for _ in range(extra)])
         n = input_size // 16
         self.squeeze = conv_bn(c[4], 48, 1)
         self.n_points = n_points
@@ -96,8 +115,16 @@ class LandmarkNet(nn.Module):
         nn.init.normal_(self.points.weight, std=1e-3)
         nn.init.zeros_(self.points.bias)
 
+    def grown(self, extra: int) -> "LandmarkNet":
+        """This net with ``extra`` residual blocks per place (more depth, the same function at first)."""
+        net = LandmarkNet(self.input_size, self.width, n_points=self.n_points, extra=extra)
+        missing, unexpected = net.load_state_dict(self.state_dict(), strict=False)
+        if unexpected or not all(k.startswith("extra_") for k in missing):
+            raise ValueError(f"cannot grow a net with {self.extra} extra blocks to {extra}")
+        return net
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        f = self.features(x)
+        f = self.extra_end(self.features[5:](self.extra_mid(self.features[:5](x))))
         pts = self.mean_shape + self.points(self.squeeze(f).flatten(1))
         return pts.view(-1, self.n_points, 2), self.conf(f.mean((2, 3)))
 
@@ -314,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, state["config"]["width"], n_points=spec["n_points"])
+        net = LandmarkNet(size, state["config"]["width"], n_points=spec["n_points"], extra=state["config"].get("extra", 0))
         net.load_state_dict(state["model"])
         step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
         print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
@@ -325,19 +352,24 @@ def main(argv: list[str] | None = None) -> int:
                             train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None,
                             meta["crop_scale"], spec["flip"])
         net = net_from_onnx(Path(cfg["init"]), to_tensor(images))
-        cfg["width"] = net.features[0][0].out_channels / 16      # what a resume rebuilds
+        cfg["width"] = net.width                                 # what a resume rebuilds
         state, step, elapsed, seen = None, 0, 0.0, 0
         print(f"fine-tuning from {cfg['init']} (BatchNorm re-fitted on 256 training crops)", flush=True)
     elif cfg["init"]:
         start = torch.load(cfg["init"], map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, start["config"]["width"], n_points=spec["n_points"])
+        net = LandmarkNet(size, start["config"]["width"], n_points=spec["n_points"], extra=start["config"].get("extra", 0))
         net.load_state_dict(start["model"])
+        cfg["width"] = net.width
         state, step, elapsed, seen = None, 0, 0.0, 0
         print(f"fine-tuning from {cfg['init']} (step {start['step']}, {start['elapsed'] / 60:.1f} min)", flush=True)
     else:
         positives = train["conf"] > 0.5
-        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"])
+        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"], cfg["extra"])
         state, step, elapsed, seen = None, 0, 0.0, 0
+    if cfg["extra"] > net.extra:
+        print(f"growing the net: {net.extra} -> {cfg['extra']} residual blocks at S/8 and S/16", flush=True)
+        net = net.grown(cfg["extra"])
+    cfg["extra"] = net.extra
     net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     if state is not None:
