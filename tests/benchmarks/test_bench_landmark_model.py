@@ -5,6 +5,8 @@ stage (docs/model.md quotes them).
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -19,13 +21,20 @@ def model():
         pytest.skip(f"no packaged model: {e.reason}")
 
 
-def test_bench_model_inference_one_thread(benchmark, model):
+# Candidate models to time side by side with the packaged one, in the same run:
+# FACEMOCAP_BENCH_MODELS=runs/a.onnx:runs/b.onnx make bench PYTEST_ARGS=-k inference
+CANDIDATES = [p for p in os.environ.get("FACEMOCAP_BENCH_MODELS", "").split(os.pathsep) if p]
+
+
+@pytest.mark.parametrize("path", ["packaged", *CANDIDATES])
+def test_bench_model_inference_one_thread(benchmark, model, path):
     """The network alone: one prepared crop through onnxruntime (intra-op threads = 1)."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = 1
-    session = ort.InferenceSession(model.info.path, options, providers=["CPUExecutionProvider"])
+    session = ort.InferenceSession(model.info.path if path == "packaged" else path, options,
+                                   providers=["CPUExecutionProvider"])
     s = model.info.input_size
     c = 1 if model.info.channels == "gray" else 3
     x = np.random.default_rng(0).standard_normal((1, c, s, s)).astype(np.float32)
