@@ -207,9 +207,11 @@ def renderer_version() -> str:
     try:
         import subprocess
         repo = Path(__file__).resolve().parents[1]
-        out = subprocess.run(["git", "-C", str(repo), "log", "-1", "--format=%h", "--", "synth"],
-                             capture_output=True, text=True, timeout=10)
-        return out.stdout.strip() or "unknown"
+        git = ["git", "-C", str(repo)]
+        out = subprocess.run(git + ["log", "-1", "--format=%h", "--", "synth"], capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(git + ["status", "--porcelain", "--", "synth"], capture_output=True, text=True, timeout=10)
+        # uncommitted renderer changes are not the commit's renderer: say so
+        return (out.stdout.strip() or "unknown") + ("+dirty" if dirty.stdout.strip() else "")
     except Exception:  # git missing: provenance is best effort
         return "unknown"
 
