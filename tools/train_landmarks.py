@@ -124,7 +124,8 @@ class LandmarkNet(nn.Module):
         return net
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        f = self.extra_end(self.features[5:](self.extra_mid(self.features[:5](x))))
+        s8 = self.features[:5](x)                 # stem and the blocks down to S/8 (64 channels)
+        f = self.extra_end(self.features[5:](self.extra_mid(s8)))
         pts = self.mean_shape + self.points(self.squeeze(f).flatten(1))
         return pts.view(-1, self.n_points, 2), self.conf(f.mean((2, 3)))
 
@@ -366,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
         positives = train["conf"] > 0.5
         net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"], cfg["extra"])
         state, step, elapsed, seen = None, 0, 0.0, 0
-    if cfg["extra"] > net.extra:
+    if state is None and cfg["extra"] > net.extra:             # (a resumed run keeps its shape)
         print(f"growing the net: {net.extra} -> {cfg['extra']} residual blocks at S/8 and S/16", flush=True)
         net = net.grown(cfg["extra"])
     cfg["extra"] = net.extra
