@@ -25,7 +25,7 @@ import onnxruntime as ort
 import torch
 
 from facemocap.tools.render_dataset import manifest_digest
-from facemocap.tools.train_landmarks import MEAN, STD, TASKS, Exported, LandmarkNet
+from facemocap.tools.train_landmarks import MEAN, STD, Exported, LandmarkNet, net_from_state
 
 MODELS = Path(__file__).resolve().parents[1] / "facemocap" / "models"
 DEFAULT_OUT = {"face": MODELS / "landmarks.onnx", "eyes": MODELS / "eyes.onnx"}
@@ -36,11 +36,7 @@ TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confide
 
 def load_checkpoint(path: Path) -> tuple[LandmarkNet, dict]:
     state = torch.load(path, map_location="cpu", weights_only=False)
-    n_points = TASKS[state.get("task", "face")]["n_points"]
-    net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=n_points,
-                      extra=state["config"].get("extra", 0))
-    net.load_state_dict(state["model"])
-    return net.eval(), state
+    return net_from_state(state).eval(), state
 
 
 def agreement(net: LandmarkNet, onnx_path: Path, images: np.ndarray) -> float:

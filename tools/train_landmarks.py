@@ -315,6 +315,14 @@ def configure(argv: list[str]) -> dict:
     return cfg
 
 
+def net_from_state(state: dict) -> LandmarkNet:
+    """The network a checkpoint (``save``) holds: its shape from the run's config, then its weights."""
+    net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=TASKS[state.get("task", "face")]["n_points"],
+                      extra=state["config"].get("extra", 0))
+    net.load_state_dict(state["model"])
+    return net
+
+
 def save(path: Path, state: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
@@ -339,28 +347,28 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"no training shards in {data_dir / 'train'}")
     train = stack(train_shards)
     ckpt_path = out_dir / "ckpt.pt"
+
+    def augmented(idx: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Training samples ``idx`` as the network sees them (``augment``; detector crops flagged)."""
+        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None
+        return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
+                       spec["flip"])
+
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
         state = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, state["config"]["width"], n_points=spec["n_points"], extra=state["config"].get("extra", 0))
-        net.load_state_dict(state["model"])
+        net = net_from_state(state)
         step, elapsed, seen = state["step"], state["elapsed"], state["seen"]
         print(f"resumed {ckpt_path} at step {step}, {elapsed / 60:.1f} min, {seen} samples", flush=True)
     elif cfg["init"].endswith(".onnx"):
         from facemocap.tools.export_onnx import net_from_onnx    # (export imports this module)
-        idx = rng0.integers(0, len(train["images"]), 256)
-        images, _ = augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng0,
-                            train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None,
-                            meta["crop_scale"], spec["flip"])
+        images, _ = augmented(rng0.integers(0, len(train["images"]), 256), rng0)
         net = net_from_onnx(Path(cfg["init"]), to_tensor(images))
-        cfg["width"] = net.width                                 # what a resume rebuilds
         state, step, elapsed, seen = None, 0, 0.0, 0
         print(f"fine-tuning from {cfg['init']} (BatchNorm re-fitted on 256 training crops)", flush=True)
     elif cfg["init"]:
         start = torch.load(cfg["init"], map_location="cpu", weights_only=False)
-        net = LandmarkNet(size, start["config"]["width"], n_points=spec["n_points"], extra=start["config"].get("extra", 0))
-        net.load_state_dict(start["model"])
-        cfg["width"] = net.width
+        net = net_from_state(start)
         state, step, elapsed, seen = None, 0, 0.0, 0
         print(f"fine-tuning from {cfg['init']} (step {start['step']}, {start['elapsed'] / 60:.1f} min)", flush=True)
     else:
@@ -370,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
     if state is None and cfg["extra"] > net.extra:             # (a resumed run keeps its shape)
         print(f"growing the net: {net.extra} -> {cfg['extra']} residual blocks at S/8 and S/16", flush=True)
         net = net.grown(cfg["extra"])
-    cfg["extra"] = net.extra
+    cfg["width"], cfg["extra"] = net.width, net.extra          # the shape a resume or export rebuilds
     net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     if state is not None:
@@ -415,9 +423,7 @@ def main(argv: list[str] | None = None) -> int:
 
         idx = rng.integers(0, len(train["images"]), cfg["batch_size"])
         conf_t = train["conf"][idx]
-        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None
-        images, points = augment(train["images"][idx], train["points"][idx], conf_t, rng, detect, meta["crop_scale"],
-                                 spec["flip"])
+        images, points = augmented(idx, rng)
         pred, logit = net(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
