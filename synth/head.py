@@ -45,18 +45,23 @@ def _knots(rows):
 Y_TOP, Y_BOTTOM = -1.45, _lower(1.43)
 _Y_MID, _H_HALF = (Y_TOP + Y_BOTTOM) / 2, (Y_BOTTOM - Y_TOP) / 2
 
-# Frontal half-width of the head: below the eyes this is the 300-W jaw outline.
+# Frontal half-width of the head: below the eyes this is the 300-W jaw outline. Since session 7 the
+# knots below the eyes are set so that the rendered population, seen frontally in perspective,
+# matches the mean 68-point face of real photos (OpenFace's published alignment template, the mean of
+# dlib's points on LFW) at every jaw point within 1-3 %: before, perspective made our jaws 7-16 %
+# narrower than real ones (the chin's sides 30 %), and the model's jaw sat inside real jaws on AFW.
 _WIDTH = _knots([(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
-                 (0.025, 0.83), (0.246, 0.82), (0.47, 0.793), (0.689, 0.746), (0.894, 0.658),
-                 (1.074, 0.524), (1.227, 0.362), (1.352, 0.20), (1.40, 0.10), (1.43, 0.0)])
+                 (0.025, 0.900), (0.246, 0.877), (0.47, 0.853), (0.689, 0.812), (0.894, 0.727),
+                 (1.074, 0.585), (1.227, 0.407), (1.352, 0.263), (1.40, 0.13), (1.43, 0.0)])
 # z of the front (face) and of the back of each section, before the facial relief.
 _FRONT = _knots([(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0.3, -1.03), (0.0, -1.0),
                  (0.4, -1.0), (0.8, -1.0), (1.1, -0.97), (1.3, -0.9), (1.43, -0.72)])
 _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
                 (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.35), (1.43, -0.72)])
 
-# Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16).
-_JAW_Y = np.array([_lower(y) for y in (0.025, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385)])
+# Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16). The jaw's ends sit
+# at eye level as in the template (0.01 U below the eye line; 0.04 U before session 7).
+_JAW_Y = np.array([_lower(y) for y in (-0.005, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385)])
 
 HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
 JAW_MAX_ANGLE = np.radians(27.0)
