@@ -201,3 +201,26 @@ def test_population_proportions_match_real_faces():
         brow.append((q[[36, 39, 42, 45], 1].mean() - q[[19, 24], 1].mean()) / eye)
     assert np.mean(mouth) == pytest.approx(0.65, abs=0.025)
     assert np.mean(brow) == pytest.approx(0.271, abs=0.02)
+
+
+def test_jaw_outline_matches_the_real_mean_face():
+    """Seen frontally through the perspective camera, the sampled population's jaw is as wide as real
+    faces' (the mean 68-point face of LFW photos: OpenFace's alignment template, in the eye-corner
+    frame): before session 7 perspective made it 7-16 % narrower, and the model's jaw sat inside
+    real jaws (docs/renderer.md)."""
+    from facemocap.synth.head import HeadShape
+    from facemocap.synth.scene import _camera, landmarks_3d
+
+    rng = np.random.default_rng(2)
+    half_width, ends = [], []
+    for _ in range(300):
+        p = replace(sample_face(rng), yaw=0.0, pitch=0.0, roll=0.0)
+        cam = _camera(p)
+        q = cam.project(landmarks_3d(HeadShape(p.identity), p.expression, cam.position))
+        centre, eye = (q[36] + q[45]) / 2, np.linalg.norm(q[45] - q[36])
+        q = (q - centre) / eye                       # no roll at a frontal pose: the eye line is level
+        half_width.append((np.abs(q[[0, 2, 4, 6], 0]) + np.abs(q[[16, 14, 12, 10], 0])) / 2)
+        ends.append((q[0, 1] + q[16, 1]) / 2)
+    template = np.array([0.841, 0.815, 0.684, 0.389])   # jaw points 0, 2, 4, 6 (and mirrors)
+    assert np.median(half_width, axis=0) == pytest.approx(template, rel=0.03)
+    assert abs(np.median(ends) - 0.009) < 0.02          # the jaw's ends at eye level
