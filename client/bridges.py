@@ -156,7 +156,7 @@ def register(sub) -> None:
     u.add_argument("--rate", type=float, default=60.0, metavar="HZ",
                    help="most messages per second; keep at or below Unity's frame rate (default 60)")
     u.add_argument("--pose", choices=("seed", "filtered"), default="seed",
-                   help="seed: six-point EPnP as the original; filtered: the daemon's smoothed pose")
+                   help="seed: the original's six-point model (solved by SQPnP); filtered: the daemon's smoothed pose")
     u.add_argument("--continuous-quaternion", action="store_true",
                    help="keep q in one hemisphere (the seed's q flips sign as the head pitches through level)")
     u.add_argument("--smooth", action="store_true",

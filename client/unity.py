@@ -103,7 +103,7 @@ class UnityOptions:
     host: str = DEFAULT_UNITY_HOST
     port: int = DEFAULT_UNITY_PORT
     max_rate_hz: float = 60.0         # never two messages closer than 1/max_rate_hz (receiver frames)
-    pose: str = "seed"                # "seed": six-point EPnP as the original; "filtered": the daemon's
+    pose: str = "seed"                # "seed": the original's six-point model (SQPnP); "filtered": the daemon's
     # The seed's w = cos(theta/2) >= 0 makes q flip to -q whenever the head pitches through level
     # (w = 0 there, because frontal is pi about x); a receiver that filters q per component then swings
     # through zero. True keeps q in one hemisphere (same rotations). The filtered pose always does.

@@ -2,11 +2,14 @@
 
 Two solvers live here:
 
-* ``seed_pose`` reproduces the OpenVHead tracker exactly (its six points 30, 8, 36, 45, 1, 15 and its
-  3D coordinates, f = image width, principal point at the image centre, no distortion). The seed
-  asked OpenCV for SOLVEPNP_DLS, which OpenCV had silently mapped to EPnP since 2015 (and OpenCV 5
-  removed the constant), so EPnP is what it really ran and what runs here. Its translation is in the
-  seed model's units (eye corners 450 apart, about 4.5 units per mm); the Unity bridge needs exactly that.
+* ``seed_pose`` keeps the OpenVHead tracker's pose model (its six points 30, 8, 36, 45, 1, 15 and their
+  3D coordinates, f = image width, principal point at the image centre, no distortion) and solves it
+  with SQPnP. The seed asked OpenCV for SOLVEPNP_DLS (a global least-squares solver), which OpenCV
+  had silently mapped to EPnP since 2015 and OpenCV 5 removed. EPnP ran here until session 7; on faces
+  with real jaw widths it jumps to a second solution (the synthetic loop's 24 frames: 9 off by
+  15-21 degrees of yaw at |yaw| 21-27 degrees, the pitch's sign flipped), while SQPnP, global like DLS,
+  stays within 4 degrees. Its translation is in the seed model's units (eye corners 450 apart, about
+  4.5 units per mm); the Unity bridge needs exactly that.
 * ``PoseEstimator`` is the product's default: more points (the rigid ones: nose ridge and base, eye
   corners), a 3D model in millimetres, SQPnP (global, no initial guess) on the first frame
   or when tracking is reset, then Levenberg-Marquardt refinement from the previous pose; the quaternion
@@ -52,10 +55,10 @@ def camera_matrix(image_size: tuple[int, int], focal: float | None = None) -> np
 
 
 def seed_pose(points68: np.ndarray, image_size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """The seed's six-point EPnP: (rvec (3,), tvec (3,)) in the seed model's units."""
+    """The seed's six-point model solved by SQPnP: (rvec (3,), tvec (3,)) in the seed model's units."""
     image_points = np.asarray(points68, dtype=np.float64)[list(SEED_POINT_INDICES)]
     ok, rvec, tvec = cv2.solvePnP(SEED_MODEL_POINTS, image_points, camera_matrix(image_size),
-                                  NO_DISTORTION, flags=cv2.SOLVEPNP_EPNP)
+                                  NO_DISTORTION, flags=cv2.SOLVEPNP_SQPNP)
     if not ok:
         raise ValueError("solvePnP found no pose for these points")
     return rvec.reshape(3), tvec.reshape(3)

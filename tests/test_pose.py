@@ -33,7 +33,7 @@ def test_camera_matrix_is_the_seeds():
     np.testing.assert_allclose(k, [[640, 0, 320], [0, 640, 240], [0, 0, 1]])
 
 
-def test_seed_pose_recovers_a_known_pose_with_epnp():
+def test_seed_pose_recovers_a_known_pose():
     r = rotation_from_euler(15, -10, 5)
     t = np.array([-40.0, 25.0, 2300.0])
     rvec, tvec = seed_pose(seed_points68(r, t), SIZE)

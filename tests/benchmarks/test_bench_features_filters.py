@@ -44,7 +44,7 @@ def test_bench_pose_tracked(benchmark, next_points):
 
 
 def test_bench_pose_seed_six_points(benchmark, next_points):
-    """The seed's six-point EPnP (kept for the Unity bridge)."""
+    """The seed's six-point pose model (kept for the Unity bridge), solved by SQPnP."""
     rvec, tvec = benchmark(lambda: seed_pose(next_points(), IMAGE_SIZE))
     assert rvec.size == 3 and tvec.size == 3
 
