@@ -49,7 +49,8 @@ _Y_MID, _H_HALF = (Y_TOP + Y_BOTTOM) / 2, (Y_BOTTOM - Y_TOP) / 2
 # knots below the eyes are set so that the rendered population, seen frontally in perspective,
 # matches the mean 68-point face of real photos (OpenFace's published alignment template, the mean of
 # dlib's points on LFW) at every jaw point within 1-3 %: before, perspective made our jaws 7-16 %
-# narrower than real ones (the chin's sides 30 %), and the model's jaw sat inside real jaws on AFW.
+# narrower than real ones (the chin's sides 30 %), and the model read real faces, wider for their eyes,
+# as larger faces: eyes spread apart and the jaw low on AFW (docs/model.md).
 _WIDTH = _knots([(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
                  (0.025, 0.900), (0.246, 0.877), (0.47, 0.853), (0.689, 0.812), (0.894, 0.727),
                  (1.074, 0.585), (1.227, 0.407), (1.352, 0.263), (1.40, 0.13), (1.43, 0.0)])

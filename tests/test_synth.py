@@ -206,8 +206,8 @@ def test_population_proportions_match_real_faces():
 def test_jaw_outline_matches_the_real_mean_face():
     """Seen frontally through the perspective camera, the sampled population's jaw is as wide as real
     faces' (the mean 68-point face of LFW photos: OpenFace's alignment template, in the eye-corner
-    frame): before session 7 perspective made it 7-16 % narrower, and the model's jaw sat inside
-    real jaws (docs/renderer.md)."""
+    frame): before session 7 perspective made it 7-16 % narrower, and the model spread the eyes and
+    lowered the jaw of real faces, wider for their eyes (docs/renderer.md)."""
     from facemocap.synth.head import HeadShape
     from facemocap.synth.scene import _camera, landmarks_3d
 
