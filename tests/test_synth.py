@@ -178,21 +178,26 @@ def test_bad_sizes_are_refused():
         render(FaceParams(), width=0, height=160)
 
 
+def _labels(p: FaceParams) -> np.ndarray:
+    """The 68 labels ``render`` would give this face, before its pixel scaling, without rendering pixels."""
+    from facemocap.synth.head import HeadShape
+    from facemocap.synth.scene import _camera, landmarks_3d
+
+    cam = _camera(p)
+    return cam.project(landmarks_3d(HeadShape(p.identity), p.expression, cam.position))
+
+
 def test_population_proportions_match_real_faces():
     """The shape prior the model learns: over sampled near-frontal faces, mouth width / eye-corner
     distance averages 0.65 and the brow peak 0.27 (real 300-W faces; a crude renderer had 0.555 and
     0.232 and the trained model inherited the bias)."""
-    from facemocap.synth.head import HeadShape
-    from facemocap.synth.scene import _camera, landmarks_3d
-
     rng = np.random.default_rng(1)
     mouth, brow = [], []
     while len(mouth) < 150:
         p = sample_face(rng)
         if abs(p.yaw) > 20 or abs(p.pitch) > 20:
             continue
-        cam = _camera(p)
-        q = cam.project(landmarks_3d(HeadShape(p.identity), p.expression, cam.position))
+        q = _labels(p)
         d = q[45] - q[36]
         a = -np.arctan2(d[1], d[0])
         q = q @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T
@@ -208,15 +213,10 @@ def test_jaw_outline_matches_the_real_mean_face():
     faces' (the mean 68-point face of LFW photos: OpenFace's alignment template, in the eye-corner
     frame): before session 7 perspective made it 7-16 % narrower, and the model spread the eyes and
     lowered the jaw of real faces, wider for their eyes (docs/renderer.md)."""
-    from facemocap.synth.head import HeadShape
-    from facemocap.synth.scene import _camera, landmarks_3d
-
     rng = np.random.default_rng(2)
     half_width, ends = [], []
     for _ in range(300):
-        p = replace(sample_face(rng), yaw=0.0, pitch=0.0, roll=0.0)
-        cam = _camera(p)
-        q = cam.project(landmarks_3d(HeadShape(p.identity), p.expression, cam.position))
+        q = _labels(replace(sample_face(rng), yaw=0.0, pitch=0.0, roll=0.0))
         centre, eye = (q[36] + q[45]) / 2, np.linalg.norm(q[45] - q[36])
         q = (q - centre) / eye                       # no roll at a frontal pose: the eye line is level
         half_width.append((np.abs(q[[0, 2, 4, 6], 0]) + np.abs(q[[16, 14, 12, 10], 0])) / 2)
