@@ -1,8 +1,8 @@
 """Face detection: OpenCV's Haar cascades (shipped in ``cv2.data``) on contrast-equalised gray.
 
 The frontal cascade runs first; only when it finds nothing, the profile cascade runs on the image
-and on its mirror (it knows one side only), which finds turned heads the frontal one misses.
-It runs only when the tracker has no face. A caller can pass ``confirm`` (the pipeline runs the
+and on its mirror (it knows one side only), which finds turned heads the frontal one misses (a
+still photo runs every pass: ``every_pass``). It runs only when the tracker has no face. A caller can pass ``confirm`` (the pipeline runs the
 landmark model on the candidate and keeps it only if its face confidence says face): candidates the
 cascade finds but ``confirm`` rejects count as none, so the profile pass still runs behind a frontal
 false positive. Its parameters were chosen by measurement (docs/capture.md):
@@ -95,9 +95,12 @@ class CascadeDetector:
             return self._clahe.apply(g)
         return g
 
-    def detect(self, image: np.ndarray, confirm: Callable[[Detection], Any] | None = None) -> list[Detection]:
+    def detect(self, image: np.ndarray, confirm: Callable[[Detection], Any] | None = None,
+               every_pass: bool = False) -> list[Detection]:
         """Faces, largest first (at most ``max_faces``). With ``confirm``, only the candidates for which
-        it returns something other than None (kept in ``Detection.confirmation``)."""
+        it returns something other than None (kept in ``Detection.confirmation``). ``every_pass``: the
+        profile passes run too, whatever the frontal one found, and each pass keeps up to
+        ``max_candidates`` (a still photo's caller chooses among them: ``pipeline.largest_face``)."""
         o = self.options
         h, w = image.shape[:2]
         scale = min(1.0, o.detect_width / float(w)) if o.detect_width else 1.0
@@ -106,17 +109,21 @@ class CascadeDetector:
         g = self.gray(small)
         min_side = max(16, int(o.min_face_fraction * min(g.shape[:2])))
         nb = o.min_neighbors if confirm is None else o.confirmed_min_neighbors
-        found = self._accept(self._run(self._cascade, g, min_side, scale, "frontal", nb), confirm)
-        if not found and self._profile is not None and self._misses % max(1, o.profile_every) == 0:
-            found = self._accept(self._run(self._profile, g, min_side, scale, "profile", nb)
-                                 + self._run(self._profile, np.ascontiguousarray(g[:, ::-1]), min_side, scale,
-                                             "profile_mirrored", nb), confirm)
+        n = o.max_candidates if every_pass else max(1, o.max_faces)
+        found = self._accept(self._run(self._cascade, g, min_side, scale, "frontal", nb), confirm, n)
+        if self._profile is not None and (every_pass or (not found and self._misses % max(1, o.profile_every) == 0)):
+            mirrored = np.ascontiguousarray(g[:, ::-1])
+            profiles = [self._run(self._profile, g, min_side, scale, "profile", nb),
+                        self._run(self._profile, mirrored, min_side, scale, "profile_mirrored", nb)]
+            if every_pass:
+                found += [d for p in profiles for d in self._accept(p, confirm, n)]
+            elif not found:
+                found = self._accept(profiles[0] + profiles[1], confirm, n)
         self._misses = 0 if found else self._misses + 1
         return found
 
-    def _accept(self, found: list[Detection], confirm) -> list[Detection]:
+    def _accept(self, found: list[Detection], confirm, n: int) -> list[Detection]:
         found.sort(key=lambda d: (d.box[2] - d.box[0]) * (d.box[3] - d.box[1]), reverse=True)
-        n = max(1, self.options.max_faces)
         if confirm is None:
             return found[:n]
         accepted = []

@@ -88,26 +88,33 @@ def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refin
     return best
 
 
-# When the cascade finds no face in a still image, the face model looks for one itself: square
-# crops of SEARCH_SIZES x the image's short side on a grid of a quarter crop (about 260 crops for a
-# square image: median 79 ms for 320x320, 120 ms for 640x480, one thread), the most confident one,
-# kept only if its mirrored first pass and both refinements all stay at or above SEARCH_THRESHOLD.
-# On the 300 held-out renders the cascade missed 69 faces: all 69 found (NME mean 13.3%, median
-# 7.8%); detect-mode mean 16.67 -> 8.24%. Face-free images (60 rendered backgrounds): the best crop
-# alone reached 0.94 at the 99th percentile, the minimum over the three passes never reached 0.8
-# (faces: 0.999 and up).
+# The face model looks for faces itself too (the cascade misses turned, occluded and badly lit
+# faces): square crops of SEARCH_SIZES x the image's short side on a grid of a quarter crop (about
+# 260 crops for a square image: median 79 ms for 320x320, 120 ms for 640x480, one thread), the most
+# confident ones first, each kept only if its mirrored first pass and both refinements all stay at or
+# above SEARCH_THRESHOLD. On the 300 held-out renders the cascade missed 69 faces: all 69 found (NME
+# mean 13.3%, median 7.8%). Face-free images (60 rendered backgrounds): the best crop alone reached
+# 0.94 at the 99th percentile, the minimum over the three passes never reached 0.8 (faces: 0.999 and up).
 SEARCH_SIZES = (1.0, 0.7, 0.5, 0.35, 0.25)
 SEARCH_THRESHOLD = 0.9
-# A confirmed detection whose acquired face confidence stays under this may be a cascade false
-# positive in a photo whose face the cascade missed: the search runs too, the more confident wins.
-# On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989 or more; with the
-# check, detect-mode NME mean 8.10 -> 7.41% (median unchanged, 4.42%).
+# The search returns up to this many faces, from crops that do not overlap (as many as the cascade's
+# ``max_candidates`` per pass): its single most confident crop is often not the largest face. Crops
+# after its best one offer a larger face only, so they must be sure faces (SURE_THRESHOLD) on every
+# pass: at SEARCH_THRESHOLD, the third crop of a noise image passed.
+SEARCH_CANDIDATES = 3
+# A candidate the model is at least this sure of counts as a face when a still photo's face is chosen
+# (``largest_face``). On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989
+# or more.
 SURE_THRESHOLD = 0.99
+# Two candidates whose landmark boxes overlap at least this much (intersection over union) are one face.
+SAME_FACE_IOU = 0.3
 
 
-def search_face(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
-                threshold: float = SEARCH_THRESHOLD) -> tuple[LandmarkResult, tuple] | None:
-    """(landmarks, the crop's box) of the most face-like crop of the image, or None (see SEARCH_SIZES)."""
+def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
+                 threshold: float = SEARCH_THRESHOLD, limit: int = SEARCH_CANDIDATES) -> list[tuple[LandmarkResult, tuple]]:
+    """[(landmarks, the crop's box)] of the most face-like crops of the image that do not overlap,
+    most confident first, at most ``limit`` (see SEARCH_SIZES and SEARCH_CANDIDATES); [] when none
+    is face-like."""
     h, w = image.shape[:2]
     crops = []
     for f in SEARCH_SIZES:
@@ -116,14 +123,55 @@ def search_face(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror
         xs = np.arange(side / 2, w - side / 2 + 1e-6, side / 4) if w > side else [w / 2]
         crops += [((float(x), float(y)), float(side)) for y in ys for x in xs]
     confidences = model.face_confidences(image, crops)
-    (cx, cy), side = crops[int(np.argmax(confidences))]
-    if confidences.max() < threshold:
+    found, tried = [], []
+    for i in np.argsort(-confidences, kind="stable"):
+        (cx, cy), side = crops[i]
+        if confidences[i] < threshold or len(found) == limit:
+            break
+        if any(abs(cx - tx) < ts / 2 and abs(cy - ty) < ts / 2 for (tx, ty), ts in tried):
+            continue                                 # a crop of a face already tried
+        tried.append(((cx, cy), side))
+        results = list(passes(model, image, model.predict(image, (cx, cy), side, 0.0, mirror=mirror), refine, mirror))
+        needed = threshold if len(tried) == 1 else max(threshold, SURE_THRESHOLD)
+        if min(r.face_confidence for r in results) >= needed:        # every pass must stay face-like
+            found.append((results[-1], (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)))
+    return found
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two point sets' boxes."""
+    (ax0, ay0, ax1, ay1), (bx0, by0, bx1, by1) = box_of(a), box_of(b)
+    inter = max(0.0, min(ax1, bx1) - max(ax0, bx0)) * max(0.0, min(ay1, by1) - max(ay0, by0))
+    union = (ax1 - ax0) * (ay1 - ay0) + (bx1 - bx0) * (by1 - by0) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def _side(points: np.ndarray) -> float:
+    x0, y0, x1, y1 = box_of(points)
+    return max(x1 - x0, y1 - y0)
+
+
+def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[LandmarkResult, tuple] | None:
+    """A still photo's face among its candidates (result, box): candidates that overlap (SAME_FACE_IOU)
+    are one face, read by its most confident candidate; of the faces the model is sure of
+    (SURE_THRESHOLD) the largest wins, else the most confident candidate. None when there is none.
+
+    Before, the first source to find anything won (the cascade's first pass, the search only behind
+    an unsure detection), so a smaller distractor face or a false positive the model was sure of beat
+    the face itself. Chosen on held-out renders framed like AFW with distractor faces
+    (tools/synth_set.py, 300 faces, model v0.7.0, detect mode): synth-eval-v8 NME mean 8.91 -> 7.18%,
+    synth-eval-v7 7.89 -> 6.61%, medians 4.35 -> 4.30% and 4.45 -> 4.39%."""
+    if not candidates:
         return None
-    first = model.predict(image, (cx, cy), side, 0.0, mirror=mirror)
-    for result in passes(model, image, first, refine, mirror):     # every pass must stay face-like
-        if result.face_confidence < threshold:
-            return None
-    return result, (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)
+    sure = sorted((c for c in candidates if c[0].face_confidence >= SURE_THRESHOLD),
+                  key=lambda c: -c[0].face_confidence)
+    if not sure:
+        return max(candidates, key=lambda c: c[0].face_confidence)
+    faces: list[tuple[LandmarkResult, tuple]] = []
+    for c in sure:
+        if all(_overlap(c[0].points, f[0].points) < SAME_FACE_IOU for f in faces):
+            faces.append(c)
+    return max(faces, key=lambda c: _side(c[0].points))
 
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
@@ -132,9 +180,10 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
                         mirror: bool = True, search: bool = True) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
-    A detection counts only if the model's face confidence on its crop reaches ``acquire_threshold``
-    (PipelineOptions' default; the tracker applies the same test): the largest confirmed frontal
-    candidate wins, else the largest confirmed profile one.
+    Without a box, the candidates are every cascade pass's detections whose first crop the model
+    confirms (face confidence at least ``acquire_threshold``, the tracker's test), each acquired
+    (``acquire``), and the model's own search (``search_faces``; never with a placeholder model,
+    whose confidence means nothing); ``largest_face`` chooses among them.
 
     ``mirror``: every pass also reads the mirrored crop and averages (``LandmarkModel.predict``).
     Chosen on the same 300 held-out renders (model v0.2.0): given box NME mean 7.74 -> 7.12%,
@@ -143,29 +192,24 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     The first crop comes from the box (no roll known); ``refine`` more passes re-crop from the
     predicted points, levelled by the eye line, which is the crop the tracker feeds the model live.
     After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
-    detection, 1 for a given box. ``search``: when the cascade finds nothing, or only a face the
-    model is not sure of (``SURE_THRESHOLD``), the face model searches the image (``search_face``;
-    never with a placeholder model, whose confidence means nothing). Chosen on held-out renders
-    (tools/synth_set.py, 300 faces, model v0.1.0; NME median detect 0/1/2/3 passes
-    13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%, mean 9.7/10.0/10.9/10.8%).
+    detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py, 300 faces, model
+    v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%, mean
+    9.7/10.0/10.9/10.8%).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
     if box is None:
         detector = detector or CascadeDetector()
         detector.reset()                          # each photo is a new scene (see profile_every)
-        detections = detector.detect(image, confirmed_by(model, image, acquire_threshold, mirror))
-        result = None
-        if detections:
-            box = detections[0].box
-            result = acquire(model, image, detections[0], 2 if refine is None else max(0, refine), mirror)
-        # No face, or one the model is not sure of: its own search runs, the more confident wins.
-        if search and not model.info.placeholder and (result is None or result.face_confidence < SURE_THRESHOLD):
-            found = search_face(model, image, mirror=mirror)
-            if found is not None and (result is None or found[0].face_confidence > result.face_confidence):
-                result, box = found
-        if result is None:
+        confirm = confirmed_by(model, image, acquire_threshold, mirror)
+        candidates = [(acquire(model, image, d, 2 if refine is None else max(0, refine), mirror), d.box)
+                      for d in detector.detect(image, confirm, every_pass=True)]
+        if search and not model.info.placeholder:
+            candidates += search_faces(model, image, mirror=mirror)
+        chosen = largest_face(candidates)
+        if chosen is None:
             return StillResult(None, None)
+        result, box = chosen
     else:
         *_, result = passes(model, image, model.predict(image, *crop_for_face_box(box, scale), mirror=mirror),
                             1 if refine is None else max(0, refine), mirror)

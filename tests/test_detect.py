@@ -97,7 +97,7 @@ def test_confirm_is_offered_at_most_max_candidates_per_pass():
     boxes = [(0, 0, 10 + k, 10 + k) for k in range(5)]
     from facemocap.server.detect import Detection
     calls = []
-    out = det._accept([Detection(b, 1.0) for b in boxes], lambda d: calls.append(d.box))
+    out = det._accept([Detection(b, 1.0) for b in boxes], lambda d: calls.append(d.box), 1)
     assert out == [] and calls == [boxes[4], boxes[3]]       # largest first, two tries
 
 
@@ -113,3 +113,16 @@ def test_reset_lets_the_next_detect_run_the_profile_pass():
     d.reset()
     d.detect(blank)
     assert calls.count("profile") == 2
+
+
+def test_every_pass_runs_the_profile_passes_behind_a_frontal_face_and_keeps_max_candidates_each():
+    det = CascadeDetector(DetectorOptions(max_faces=1, max_candidates=2))
+    from facemocap.server.detect import Detection
+    found = {"frontal": [(0, 0, 50, 50), (60, 0, 90, 30), (100, 0, 120, 20)], "profile": [(0, 60, 40, 100)],
+             "profile_mirrored": []}
+    det._run = lambda cascade, g, m, s, kind, nb: [Detection(b, 1.0, kind) for b in found[kind]]
+    image = np.zeros((120, 160), np.uint8)
+    assert [d.box for d in det.detect(image, lambda d: True)] == [(0, 0, 50, 50)]     # frontal only
+    every = det.detect(image, lambda d: True, every_pass=True)
+    assert [(d.kind, d.box) for d in every] == [("frontal", (0, 0, 50, 50)), ("frontal", (60, 0, 90, 30)),
+                                                 ("profile", (0, 60, 40, 100))]

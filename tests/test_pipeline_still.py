@@ -111,7 +111,7 @@ def test_face_confidences_match_predict(packaged):
 
 def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(packaged):
     from facemocap.server.detect import CascadeDetector
-    from facemocap.server.pipeline import confirmed_by, search_face
+    from facemocap.server.pipeline import confirmed_by, search_faces
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
     *_, (_, _, image, points, extra) = faces(26)             # held-out render 25: yaw 30 deg
@@ -121,7 +121,7 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     assert landmarks_for_image(image, model=packaged, search=False).points is None
     rng = np.random.default_rng(0)
     for blank in (np.full((240, 320, 3), 127, np.uint8), rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)):
-        assert search_face(packaged, blank) is None
+        assert search_faces(packaged, blank) == []
         assert landmarks_for_image(blank, model=packaged).points is None
 
 
@@ -134,12 +134,12 @@ class OneBox:
     def reset(self):
         pass
 
-    def detect(self, image, confirm=None):
+    def detect(self, image, confirm=None, every_pass=False):
         from facemocap.server.detect import Detection
         return [Detection(self.box, 1.0)]
 
 
-def test_a_detection_the_model_is_unsure_of_is_checked_against_its_own_search(packaged, monkeypatch):
+def test_a_false_positive_loses_to_the_face_the_model_finds_itself(packaged):
     import facemocap.server.pipeline as pipeline
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
@@ -149,8 +149,45 @@ def test_a_detection_the_model_is_unsure_of_is_checked_against_its_own_search(pa
     assert wrong.face_confidence < pipeline.SURE_THRESHOLD and point_errors(wrong.points, points).mean() > 0.3
     r = landmarks_for_image(image, model=packaged, detector=OneBox(corner))
     assert point_errors(r.points, points).mean() < 0.08 and r.face_confidence > wrong.face_confidence
-    # a detection of the face itself is sure enough: no search
-    calls = []
-    monkeypatch.setattr(pipeline, "search_face", lambda *a, **k: calls.append(1))
-    sure = landmarks_for_image(image, model=packaged, detector=OneBox(box_of(points)))
-    assert sure.face_confidence >= pipeline.SURE_THRESHOLD and not calls
+
+
+def test_the_largest_face_wins_over_a_smaller_sure_one(packaged):
+    """Two rendered faces side by side: the detector reports only the smaller, which the model is
+    sure of; the search finds the larger too, and the larger wins (the still path's contract)."""
+    from dataclasses import replace
+
+    import facemocap.server.pipeline as pipeline
+    from facemocap.synth import render, sample_face
+    from facemocap.tools.evaluate import point_errors
+    params = replace(sample_face(np.random.default_rng(5)), yaw=0.0, pitch=0.0, roll=0.0)
+    small, small_pts, _ = render(params, width=160, height=240, face_px=60, rng=np.random.default_rng(1))
+    large, large_pts, _ = render(params, width=240, height=240, face_px=120, rng=np.random.default_rng(2))
+    image = np.hstack([small, large])
+    large_pts = np.asarray(large_pts) + [160, 0]
+    only_small = landmarks_for_image(image, model=packaged, detector=OneBox(box_of(small_pts)), search=False)
+    assert only_small.face_confidence >= pipeline.SURE_THRESHOLD
+    assert point_errors(only_small.points, small_pts).mean() < 0.08
+    r = landmarks_for_image(image, model=packaged, detector=OneBox(box_of(small_pts)))
+    assert point_errors(r.points, large_pts).mean() < 0.08
+
+
+def test_largest_face_groups_overlapping_candidates_and_prefers_sure_ones():
+    from facemocap.server.landmarks import LandmarkResult
+    from facemocap.server.pipeline import largest_face
+
+    def face(x, side, confidence):
+        pts = np.array([[x, 0.0], [x + side, side]] * 34, np.float32)
+        return LandmarkResult(pts, np.ones(68, np.float32), confidence), (x, 0, x + side, side)
+
+    assert largest_face([]) is None
+    small, large = face(0, 50, 0.999), face(100, 80, 0.995)
+    assert largest_face([small, large]) is large                     # both sure: the larger
+    unsure_large = face(100, 80, 0.9)
+    assert largest_face([small, unsure_large]) is small               # only sure faces compete on size
+    assert largest_face([unsure_large, face(0, 50, 0.5)]) is unsure_large   # none sure: the most confident
+    # one face read twice (boxes overlapping): its most confident reading stands for it, even if larger
+    # readings of it exist, and it still competes with the other face on its own size
+    sharp, loose = face(100, 80, 0.9999), face(95, 95, 0.995)
+    assert largest_face([loose, sharp, small]) is sharp              # 80 > 50; loose's 95 is not its size
+    other = face(0, 90, 0.999)
+    assert largest_face([loose, sharp, other]) is other              # a separate face of 90 beats 80
