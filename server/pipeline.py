@@ -99,8 +99,9 @@ SEARCH_SIZES = (1.0, 0.7, 0.5, 0.35, 0.25)
 SEARCH_THRESHOLD = 0.9
 # The search returns up to this many faces, from crops that do not overlap (as many as the cascade's
 # ``max_candidates`` per pass): its single most confident crop is often not the largest face. Crops
-# after its best one offer a larger face only, so they must be sure faces (SURE_THRESHOLD) on every
-# pass: at SEARCH_THRESHOLD, the third crop of a noise image passed.
+# after its best one are there to offer a larger face, which only sure faces (SURE_THRESHOLD) can be
+# in ``largest_face``, so they must end sure too: with SEARCH_THRESHOLD alone, the third crop of a
+# noise image passed (0.90).
 SEARCH_CANDIDATES = 3
 # A candidate the model is at least this sure of counts as a face when a still photo's face is chosen
 # (``largest_face``). On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989
@@ -132,8 +133,8 @@ def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirro
             continue                                 # a crop of a face already tried
         tried.append(((cx, cy), side))
         results = list(passes(model, image, model.predict(image, (cx, cy), side, 0.0, mirror=mirror), refine, mirror))
-        needed = threshold if len(tried) == 1 else max(threshold, SURE_THRESHOLD)
-        if min(r.face_confidence for r in results) >= needed:        # every pass must stay face-like
+        face_like = min(r.face_confidence for r in results) >= threshold   # every pass must stay face-like
+        if face_like and (len(tried) == 1 or results[-1].face_confidence >= SURE_THRESHOLD):
             found.append((results[-1], (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)))
     return found
 
@@ -152,26 +153,36 @@ def _side(points: np.ndarray) -> float:
 
 
 def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[LandmarkResult, tuple] | None:
-    """A still photo's face among its candidates (result, box): candidates that overlap (SAME_FACE_IOU)
-    are one face, read by its most confident candidate; of the faces the model is sure of
-    (SURE_THRESHOLD) the largest wins, else the most confident candidate. None when there is none.
+    """A still photo's face among its candidates (result, box): of the faces the model is sure of
+    (SURE_THRESHOLD) the largest wins, else the most confident candidate; None when there is none.
+    Sure candidates that overlap (SAME_FACE_IOU, with the group's most confident one) are one face:
+    its size and box are its most confident reading's, its points the mean of all its readings.
 
     Before, the first source to find anything won (the cascade's first pass, the search only behind
     an unsure detection), so a smaller distractor face or a false positive the model was sure of beat
     the face itself. Chosen on held-out renders framed like AFW with distractor faces
-    (tools/synth_set.py, 300 faces, model v0.7.0, detect mode): synth-eval-v8 NME mean 8.91 -> 7.18%,
-    synth-eval-v7 7.89 -> 6.61%, medians 4.35 -> 4.30% and 4.45 -> 4.39%."""
+    (tools/synth_set.py, 300 faces, model v0.7.0, detect mode; NME mean / median): synth-eval-v8
+    8.91 / 4.35% -> 7.18 / 4.30% with the most confident reading per face -> 7.12 / 4.23% with the
+    mean of its readings; synth-eval-v7 7.89 / 4.45% -> 6.61 / 4.39% -> 6.57 / 4.36%."""
     if not candidates:
         return None
     sure = sorted((c for c in candidates if c[0].face_confidence >= SURE_THRESHOLD),
                   key=lambda c: -c[0].face_confidence)
     if not sure:
         return max(candidates, key=lambda c: c[0].face_confidence)
-    faces: list[tuple[LandmarkResult, tuple]] = []
+    faces: list[list[tuple[LandmarkResult, tuple]]] = []
     for c in sure:
-        if all(_overlap(c[0].points, f[0].points) < SAME_FACE_IOU for f in faces):
-            faces.append(c)
-    return max(faces, key=lambda c: _side(c[0].points))
+        same = next((f for f in faces if _overlap(c[0].points, f[0][0].points) >= SAME_FACE_IOU), None)
+        if same is None:
+            faces.append([c])
+        else:
+            same.append(c)
+    readings = max(faces, key=lambda f: _side(f[0][0].points))
+    best, box = readings[0]
+    mean = LandmarkResult(np.mean([r.points for r, _ in readings], axis=0).astype(np.float32),
+                          np.mean([r.point_confidence for r, _ in readings], axis=0).astype(np.float32),
+                          best.face_confidence)
+    return mean, box
 
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,

@@ -177,17 +177,22 @@ def test_largest_face_groups_overlapping_candidates_and_prefers_sure_ones():
 
     def face(x, side, confidence):
         pts = np.array([[x, 0.0], [x + side, side]] * 34, np.float32)
-        return LandmarkResult(pts, np.ones(68, np.float32), confidence), (x, 0, x + side, side)
+        return LandmarkResult(pts, np.full(68, confidence, np.float32), confidence), (x, 0, x + side, side)
+
+    def chosen_points(candidates):
+        return largest_face(candidates)[0].points
 
     assert largest_face([]) is None
     small, large = face(0, 50, 0.999), face(100, 80, 0.995)
-    assert largest_face([small, large]) is large                     # both sure: the larger
+    np.testing.assert_array_equal(chosen_points([small, large]), large[0].points)    # both sure: the larger
     unsure_large = face(100, 80, 0.9)
-    assert largest_face([small, unsure_large]) is small               # only sure faces compete on size
-    assert largest_face([unsure_large, face(0, 50, 0.5)]) is unsure_large   # none sure: the most confident
-    # one face read twice (boxes overlapping): its most confident reading stands for it, even if larger
-    # readings of it exist, and it still competes with the other face on its own size
+    np.testing.assert_array_equal(chosen_points([small, unsure_large]), small[0].points)  # only sure ones compete on size
+    assert largest_face([unsure_large, face(0, 50, 0.5)]) is unsure_large      # none sure: the most confident
+    # one face read twice (boxes overlapping): it counts at its most confident reading's size and box,
+    # with the mean of both readings' points
     sharp, loose = face(100, 80, 0.9999), face(95, 95, 0.995)
-    assert largest_face([loose, sharp, small]) is sharp              # 80 > 50; loose's 95 is not its size
+    result, box = largest_face([loose, sharp, small])                    # 80 > 50; loose's 95 is not its size
+    np.testing.assert_allclose(result.points, (sharp[0].points + loose[0].points) / 2)
+    assert box == sharp[1] and result.face_confidence == 0.9999
     other = face(0, 90, 0.999)
-    assert largest_face([loose, sharp, other]) is other              # a separate face of 90 beats 80
+    np.testing.assert_array_equal(chosen_points([loose, sharp, other]), other[0].points)   # a separate 90 beats 80
