@@ -55,12 +55,36 @@ def confirmed_by(model: LandmarkModel, image: np.ndarray, threshold: float, mirr
     return confirm
 
 
-def passes(model: LandmarkModel, image: np.ndarray, result: LandmarkResult, refine: int, mirror: bool):
+# A still photo reads its last pass as the mean over crops around it (test-time augmentation):
+# (scale, shift x, shift y in crop sides, turn in degrees). Chosen on the held-out renders, gt boxes
+# (tools/synth_set.py, 300 faces, v0.7.0 with its eye stage; NME mean / median): synth-eval-v8
+# 6.83 / 4.30% -> 6.43 / 4.06%, v7 6.47 / 4.36% -> 6.30 / 4.25%; half these steps 6.52 / 6.29%,
+# 1.5x them 6.46 / 6.36%, 3 scales x 3 turns 6.48 / 6.30%. Each crop costs a pass (~0.6 ms).
+STILL_JITTER = ((1.0, 0.0, 0.0, 0.0), (0.9, 0.0, 0.0, 0.0), (1.1, 0.0, 0.0, 0.0),
+                (1.0, 0.05, 0.0, 0.0), (1.0, -0.05, 0.0, 0.0), (1.0, 0.0, 0.05, 0.0), (1.0, 0.0, -0.05, 0.0),
+                (1.0, 0.0, 0.0, 6.0), (1.0, 0.0, 0.0, -6.0))
+
+
+def read_jittered(model: LandmarkModel, image: np.ndarray, center: tuple[float, float], size: float,
+                  angle: float, mirror: bool, jitter=STILL_JITTER) -> LandmarkResult:
+    """The mean of the model's readings of the crops ``jitter`` makes around this one."""
+    rs = [model.predict(image, (center[0] + dx * size, center[1] + dy * size), size * s, angle + da, mirror=mirror)
+          for s, dx, dy, da in jitter]
+    return LandmarkResult(np.mean([r.points for r in rs], axis=0).astype(np.float32),
+                          np.mean([r.point_confidence for r in rs], axis=0).astype(np.float32),
+                          float(np.mean([r.face_confidence for r in rs])))
+
+
+def passes(model: LandmarkModel, image: np.ndarray, result: LandmarkResult, refine: int, mirror: bool,
+           jitter=None):
     """``result``, then each of ``refine`` re-crops from the previous points (levelled by the eye
-    line: the crop the tracker uses live), one at a time."""
+    line: the crop the tracker uses live), one at a time; with ``jitter`` the last one is read
+    jittered (``read_jittered``)."""
     yield result
-    for _ in range(refine):
-        result = model.predict(image, *crop_for_points(result.points, model.info.crop_scale), mirror=mirror)
+    for k in range(refine):
+        crop = crop_for_points(result.points, model.info.crop_scale)
+        result = (read_jittered(model, image, *crop, mirror, jitter) if jitter and k == refine - 1
+                  else model.predict(image, *crop, mirror=mirror))
         yield result
 
 
@@ -74,15 +98,16 @@ ACQUIRE_SCALES = (1.0, 1.6, 2.5)
 
 
 def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refine: int, mirror: bool,
-            scales: tuple[float, ...] = ACQUIRE_SCALES) -> LandmarkResult:
+            scales: tuple[float, ...] = ACQUIRE_SCALES, jitter=None) -> LandmarkResult:
     """Landmarks for a confirmed detection: from its crop and from larger ones (``scales``), each
-    re-cropped ``refine`` times from its own points; the most confident wins (ties: the earlier)."""
+    re-cropped ``refine`` times from its own points (see ``passes``); the most confident wins (ties:
+    the earlier)."""
     center, size, angle = crop_for_box(detection.box, model.info.crop_scale, detection.kind)
     best = None
     for s in scales:
         first = (detection.confirmation if s == 1.0 and detection.confirmation is not None
                  else model.predict(image, center, size * s, angle, mirror=mirror))
-        *_, result = passes(model, image, first, refine, mirror)
+        *_, result = passes(model, image, first, refine, mirror, jitter)
         if best is None or result.face_confidence > best.face_confidence:
             best = result
     return best
@@ -112,7 +137,8 @@ SAME_FACE_IOU = 0.3
 
 
 def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
-                 threshold: float = SEARCH_THRESHOLD, limit: int = SEARCH_CANDIDATES) -> list[tuple[LandmarkResult, tuple]]:
+                 threshold: float = SEARCH_THRESHOLD, limit: int = SEARCH_CANDIDATES,
+                 jitter=None) -> list[tuple[LandmarkResult, tuple]]:
     """[(landmarks, the crop's box)] of the most face-like crops of the image that do not overlap,
     most confident first, at most ``limit`` (see SEARCH_SIZES and SEARCH_CANDIDATES); [] when none
     is face-like."""
@@ -132,7 +158,7 @@ def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirro
         if any(abs(cx - tx) < ts / 2 and abs(cy - ty) < ts / 2 for (tx, ty), ts in tried):
             continue                                 # a crop of a face already tried
         tried.append(((cx, cy), side))
-        results = list(passes(model, image, model.predict(image, (cx, cy), side, 0.0, mirror=mirror), refine, mirror))
+        results = list(passes(model, image, model.predict(image, (cx, cy), side, 0.0, mirror=mirror), refine, mirror, jitter))
         face_like = min(r.face_confidence for r in results) >= threshold   # every pass must stay face-like
         if face_like and (len(tried) == 1 or results[-1].face_confidence >= SURE_THRESHOLD):
             found.append((results[-1], (cx - side / 3, cy - side / 3, cx + side / 3, cy + side / 3)))
@@ -188,7 +214,7 @@ def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[Landma
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
                         model: LandmarkModel | None = None, detector: CascadeDetector | None = None,
                         refine: int | None = None, acquire_threshold: float = ACQUIRE_THRESHOLD,
-                        mirror: bool = True, search: bool = True) -> StillResult:
+                        mirror: bool = True, search: bool = True, jitter: bool = True) -> StillResult:
     """68 landmarks for the largest face in a photo (BGR or gray uint8), or for the face in ``box``.
 
     Without a box, the candidates are every cascade pass's detections whose first crop the model
@@ -205,25 +231,26 @@ def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float
     After a detection, larger first crops are tried too (``acquire``). Default: 2 after a
     detection, 1 for a given box. Chosen on held-out renders (tools/synth_set.py, 300 faces, model
     v0.1.0; NME median detect 0/1/2/3 passes 13.7/9.8/9.1/8.6%, given box 6.9/6.7/6.8/6.9%, mean
-    9.7/10.0/10.9/10.8%).
+    9.7/10.0/10.9/10.8%). ``jitter``: the last pass of each is read jittered (``STILL_JITTER``).
     """
     model = model or LandmarkModel.load()
     scale = model.info.crop_scale
+    jitter = STILL_JITTER if jitter else None
     if box is None:
         detector = detector or CascadeDetector()
         detector.reset()                          # each photo is a new scene (see profile_every)
         confirm = confirmed_by(model, image, acquire_threshold, mirror)
-        candidates = [(acquire(model, image, d, 2 if refine is None else max(0, refine), mirror), d.box)
+        candidates = [(acquire(model, image, d, 2 if refine is None else max(0, refine), mirror, jitter=jitter), d.box)
                       for d in detector.detect(image, confirm, every_pass=True)]
         if search and not model.info.placeholder:
-            candidates += search_faces(model, image, mirror=mirror)
+            candidates += search_faces(model, image, mirror=mirror, jitter=jitter)
         chosen = largest_face(candidates)
         if chosen is None:
             return StillResult(None, None)
         result, box = chosen
     else:
         *_, result = passes(model, image, model.predict(image, *crop_for_face_box(box, scale), mirror=mirror),
-                            1 if refine is None else max(0, refine), mirror)
+                            1 if refine is None else max(0, refine), mirror, jitter)
     return StillResult(result.points, tuple(float(v) for v in box), result.face_confidence)
 
 

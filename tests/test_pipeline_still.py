@@ -196,3 +196,24 @@ def test_largest_face_groups_overlapping_candidates_and_prefers_sure_ones():
     assert box == sharp[1] and result.face_confidence == 0.9999
     other = face(0, 90, 0.999)
     np.testing.assert_array_equal(chosen_points([loose, sharp, other]), other[0].points)   # a separate 90 beats 80
+
+
+def test_a_jittered_read_is_the_mean_of_its_crops_and_only_the_last_pass_is_jittered(packaged):
+    from facemocap.server.crop import crop_for_points
+    from facemocap.server.pipeline import STILL_JITTER, passes, read_jittered
+    from facemocap.tools.synth_set import faces
+    _, _, image, points, _ = next(iter(faces(1)))
+    (cx, cy), size, angle = crop_for_points(points, packaged.info.crop_scale)
+    reads = [packaged.predict(image, (cx + dx * size, cy + dy * size), size * s, angle + da)
+             for s, dx, dy, da in STILL_JITTER]
+    r = read_jittered(packaged, image, (cx, cy), size, angle, mirror=True)
+    mirrored = [packaged.predict(image, (cx + dx * size, cy + dy * size), size * s, angle + da, mirror=True)
+                for s, dx, dy, da in STILL_JITTER]
+    np.testing.assert_allclose(r.points, np.mean([m.points for m in mirrored], axis=0), atol=1e-4)
+    assert r.face_confidence == pytest.approx(np.mean([m.face_confidence for m in mirrored]))
+    assert len({round(float(x.points[30, 0]), 3) for x in reads}) > 1          # the crops differ
+    first = packaged.predict(image, (cx, cy), size, angle, mirror=True)
+    plain = list(passes(packaged, image, first, 2, True))
+    jittered = list(passes(packaged, image, first, 2, True, STILL_JITTER))
+    np.testing.assert_array_equal(plain[1].points, jittered[1].points)           # only the last pass
+    assert not np.array_equal(plain[2].points, jittered[2].points)

@@ -73,3 +73,16 @@ def test_bench_cascade_only_frame(benchmark, synthetic_frame, tmp_path):
     pipeline = Pipeline(PipelineOptions(model_path=str(tmp_path / "absent.onnx")))
     frame = benchmark(lambda: pipeline.process(image, 0))
     assert frame.landmarks is None
+
+
+@pytest.mark.parametrize("jitter", [False, True], ids=["one-read", "jittered"])
+def test_bench_still_photo(benchmark, model, jitter):
+    """The still-photo path (``facemocap landmarks``, ``facemocap eval``) on a held-out render framed
+    like AFW: every cascade pass, the model's own search, and each candidate's last pass read once or
+    over STILL_JITTER's nine crops (docs/capture.md)."""
+    from facemocap.server.pipeline import landmarks_for_image
+    from facemocap.tools.synth_set import faces
+    _, _, image, _, _ = next(iter(faces(1)))
+    detector = CascadeDetector()
+    r = benchmark(lambda: landmarks_for_image(image, model=model, detector=detector, jitter=jitter))
+    assert r.points is not None
