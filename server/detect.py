@@ -2,10 +2,10 @@
 
 The frontal cascade runs first; only when it finds nothing, the profile cascade runs on the image
 and on its mirror (it knows one side only), which finds turned heads the frontal one misses (a
-still photo runs every pass: ``every_pass``). It runs only when the tracker has no face. A caller can pass ``confirm`` (the pipeline runs the
-landmark model on the candidate and keeps it only if its face confidence says face): candidates the
-cascade finds but ``confirm`` rejects count as none, so the profile pass still runs behind a frontal
-false positive. Its parameters were chosen by measurement (docs/capture.md):
+still photo runs every pass: ``every_pass``). It runs only when the tracker has no face. A caller
+can pass ``confirm`` (the pipeline runs the landmark model on the candidate and keeps it only if its
+face confidence says face): candidates the cascade finds but ``confirm`` rejects count as none, so
+the profile pass still runs behind a frontal false positive. Its parameters were chosen by measurement (docs/capture.md):
 the detection rate on the real frontal clips and the cost per frame. Its box is not the landmark box:
 ``crop_for_box`` maps it to the crop the landmark model expects, with offsets measured on renders.
 """
@@ -115,9 +115,9 @@ class CascadeDetector:
             mirrored = np.ascontiguousarray(g[:, ::-1])
             profiles = [self._run(self._profile, g, min_side, scale, "profile", nb),
                         self._run(self._profile, mirrored, min_side, scale, "profile_mirrored", nb)]
-            if every_pass:
+            if every_pass:    # each pass keeps its own candidates
                 found += [d for p in profiles for d in self._accept(p, confirm, n)]
-            elif not found:
+            else:             # the fallback behind an empty frontal pass: both sides compete
                 found = self._accept(profiles[0] + profiles[1], confirm, n)
         self._misses = 0 if found else self._misses + 1
         return found

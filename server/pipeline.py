@@ -65,14 +65,20 @@ STILL_JITTER = ((1.0, 0.0, 0.0, 0.0), (0.9, 0.0, 0.0, 0.0), (1.1, 0.0, 0.0, 0.0)
                 (1.0, 0.0, 0.0, 6.0), (1.0, 0.0, 0.0, -6.0))
 
 
+def mean_reading(readings: list[LandmarkResult], face_confidence: float | None = None) -> LandmarkResult:
+    """Several readings of one face as one: points and point confidences averaged; the face
+    confidence given, or else their mean."""
+    return LandmarkResult(np.mean([r.points for r in readings], axis=0).astype(np.float32),
+                          np.mean([r.point_confidence for r in readings], axis=0).astype(np.float32),
+                          float(np.mean([r.face_confidence for r in readings])) if face_confidence is None
+                          else face_confidence)
+
+
 def read_jittered(model: LandmarkModel, image: np.ndarray, center: tuple[float, float], size: float,
                   angle: float, mirror: bool, jitter=STILL_JITTER) -> LandmarkResult:
     """The mean of the model's readings of the crops ``jitter`` makes around this one."""
-    rs = [model.predict(image, (center[0] + dx * size, center[1] + dy * size), size * s, angle + da, mirror=mirror)
-          for s, dx, dy, da in jitter]
-    return LandmarkResult(np.mean([r.points for r in rs], axis=0).astype(np.float32),
-                          np.mean([r.point_confidence for r in rs], axis=0).astype(np.float32),
-                          float(np.mean([r.face_confidence for r in rs])))
+    return mean_reading([model.predict(image, (center[0] + dx * size, center[1] + dy * size), size * s,
+                                       angle + da, mirror=mirror) for s, dx, dy, da in jitter])
 
 
 def passes(model: LandmarkModel, image: np.ndarray, result: LandmarkResult, refine: int, mirror: bool,
@@ -205,10 +211,7 @@ def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[Landma
             same.append(c)
     readings = max(faces, key=lambda f: _side(f[0][0].points))
     best, box = readings[0]
-    mean = LandmarkResult(np.mean([r.points for r, _ in readings], axis=0).astype(np.float32),
-                          np.mean([r.point_confidence for r, _ in readings], axis=0).astype(np.float32),
-                          best.face_confidence)
-    return mean, box
+    return mean_reading([r for r, _ in readings], best.face_confidence), box
 
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,
