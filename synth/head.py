@@ -54,11 +54,15 @@ _Y_MID, _H_HALF = (Y_TOP + Y_BOTTOM) / 2, (Y_BOTTOM - Y_TOP) / 2
 _WIDTH = _knots([(-1.45, 0.0), (-1.35, 0.40), (-1.2, 0.60), (-1.0, 0.73), (-0.7, 0.81), (-0.4, 0.84),
                  (0.025, 0.900), (0.246, 0.877), (0.47, 0.853), (0.689, 0.812), (0.894, 0.727),
                  (1.074, 0.585), (1.227, 0.407), (1.352, 0.263), (1.40, 0.13), (1.43, 0.0)])
-# z of the front (face) and of the back of each section, before the facial relief.
+# z of the front (face) and of the back of each section, before the facial relief. Since session 9
+# the chin comes forward: the soft-tissue chin lies near the vertical through the nasion, so the
+# 300-W chin point (where the chin turns under, a little behind pogonion) sits about 0.05 U in front
+# of the outer eye corners; the first design put it 0.145 U behind them, and turned real faces' chins
+# were read on the wrong side of the midline (docs/model.md, "What the errors say").
 _FRONT = _knots([(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0.3, -1.03), (0.0, -1.0),
-                 (0.4, -1.0), (0.8, -1.0), (1.1, -0.97), (1.3, -0.9), (1.43, -0.72)])
+                 (0.4, -1.0), (0.8, -1.0), (1.1, -1.025), (1.3, -1.04), (1.43, -0.95)])
 _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
-                (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.35), (1.43, -0.72)])
+                (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.42), (1.43, -0.95)])
 
 # Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16). The jaw's ends sit
 # at eye level as in the template (0.01 U below the eye line; 0.04 U before session 7).

@@ -134,3 +134,37 @@ def add_distractors(bg, n, rng, exclude):
             tile = img[ys0 - y0:ys1 - y0, xs0 - x0:xs1 - x0].astype(np.float32) / 255.0
             out[ys0:ys1, xs0:xs1] = tile * a + out[ys0:ys1, xs0:xs1] * (1 - a)
     return out
+
+
+def draw_lookalike(img, center, size, skin, rng):
+    """A face-sized thing that is not a face, on a uint8 BGR image: a lit, textured oval (often in a
+    skin tone) with a few random dark or bright spots, or the rings of a lens. Real photos are full
+    of these (ears, toys, cameras), and the model was sure of some of them (docs/model.md, "What the
+    errors say"); the spots go anywhere, never in a face's layout."""
+    from .backgrounds import _color, _fractal    # procedural colour and texture, as the backgrounds use
+    h, w = img.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    ang = rng.uniform(0, np.pi)
+    ca, sa = np.cos(ang), np.sin(ang)
+    dx, dy = xx - center[0], yy - center[1]
+    u, v = ca * dx + sa * dy, -sa * dx + ca * dy
+    ax, ay = size / 2, size / 2 * rng.uniform(0.7, 1.35)
+    r = np.hypot(u / ax, v / ay)
+    alpha = np.clip((1.0 - r) / rng.uniform(0.05, 0.3), 0, 1)
+    base = np.asarray(skin, np.float32) * rng.uniform(0.6, 1.2) if rng.random() < 0.5 else _color(rng)
+    light = rng.uniform(0, 2 * np.pi)
+    shade = 0.85 + rng.uniform(0.1, 0.8) * (np.cos(light) * u / ax + np.sin(light) * v / ay) * 0.5
+    tex = 1 + rng.uniform(0.1, 0.7) * _fractal(rng, h, w, 5)
+    col = base * (shade * tex)[..., None]
+    if rng.random() < 0.3:       # a lens: dark rings and a bright glint
+        ring = 0.5 + 0.5 * np.cos(r * rng.uniform(8, 20))
+        col *= (1 - rng.uniform(0.3, 0.8) * ring * (r < 0.8))[..., None]
+    for _ in range(int(rng.integers(0, 4))):
+        t, rad = rng.uniform(0, 2 * np.pi), rng.uniform(0, 0.7)
+        sx, sy = rad * ax * np.cos(t), rad * ay * np.sin(t)
+        spot_r = size * rng.uniform(0.04, 0.14)
+        spot = np.exp(-((u - sx) ** 2 + (v - sy) ** 2) / (2 * spot_r ** 2))
+        col = col * (1 - spot[..., None]) + (_color(rng) * rng.uniform(0.1, 1.0)) * spot[..., None]
+    out = img.astype(np.float32) / 255.0
+    out = col * alpha[..., None] + out * (1 - alpha[..., None])
+    return np.clip(out * 255.0 + 0.5, 0, 255).astype(np.uint8)

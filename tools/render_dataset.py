@@ -40,6 +40,8 @@ NEGATIVE_FRACTION = 0.15 # share of renders whose crops are negatives
 CANVAS = 128             # render size (the cost grows with the face size, less with the canvas)
 FACE_PX = (40, 62)       # tight-box width of the rendered face; the 80 px crop then resamples ~1:1
 NEG_FACE_PX = (26, 44)   # negatives: a smaller face, placed off-centre to leave background around it
+LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a face-sized non-face
+LOOKALIKE_PX = (36, 62)  # its size, as a face's tight box (synth.occluders.draw_lookalike)
 SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
@@ -118,10 +120,21 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
     img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
     pts = np.asarray(pts, np.float32)
+    lookalike = None
+    if negative and rng.random() < LOOKALIKE_FRACTION:
+        # On the side of the canvas away from the face, which sits near a corner.
+        from facemocap.synth.occluders import draw_lookalike
+        px = float(rng.uniform(*LOOKALIKE_PX))
+        at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
+        img = draw_lookalike(img, at, px, params.look.skin, rng)
+        lookalike = (at, px)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
-    for kind in kinds:
+    for n, kind in enumerate(kinds):
         c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
+        if lookalike is not None and n == 0:   # the crop a detector or the search would make on it
+            at, px = lookalike
+            c, side = at + rng.normal(0, 0.05 * px, 2), crop_scale * px * np.exp(rng.normal(0, 0.1))
         image, points = crop_sample(gray, pts, c, side, angle, size)
         values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
         row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
