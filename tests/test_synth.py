@@ -224,3 +224,39 @@ def test_jaw_outline_matches_the_real_mean_face():
     template = np.array([0.841, 0.815, 0.684, 0.389])   # jaw points 0, 2, 4, 6 (and mirrors)
     assert np.median(half_width, axis=0) == pytest.approx(template, rel=0.03)
     assert abs(np.median(ends) - 0.009) < 0.02          # the jaw's ends at eye level
+
+
+def test_the_chin_sits_in_front_of_the_eye_corners_and_turns_with_the_nose():
+    """The soft-tissue chin lies near the vertical through the nasion: the 300-W chin point is a
+    little in front of the outer eye corners (it sat 0.145 U behind them before session 9), so a
+    turned face's chin shifts sideways the way its nose does, as on real photos (docs/model.md)."""
+    from facemocap.synth.head import HeadShape
+    from facemocap.synth.scene import landmarks_3d
+
+    p = FaceParams()
+    lm = landmarks_3d(HeadShape(p.identity), p.expression, np.array([0.0, 0.3, -20.0]))
+    eye_z = (lm[36, 2] + lm[45, 2]) / 2
+    assert 0.0 < eye_z - lm[8, 2] < 0.12          # z grows away from the camera
+    assert eye_z - lm[30, 2] > 0.3                 # the nose tip is far ahead of both
+    rng = np.random.default_rng(4)
+    nose, chin = [], []
+    while len(nose) < 200:
+        p = sample_face(rng)
+        if abs(p.yaw) > 45 or p.expression.jaw_open > 0.1 or p.expression.lip_part > 0.3:
+            continue
+        q = _labels(p)
+        centre, axis = (q[36] + q[45]) / 2, q[45] - q[36]
+        axis /= np.linalg.norm(axis) ** 2           # eye-corner frame: x along the eye line, unit = their distance
+        nose.append((q[30] - centre) @ axis)
+        chin.append((q[8] - centre) @ axis)
+    assert np.polyfit(nose, chin, 1)[0] > 0.1
+
+
+def test_lookalike_changes_only_its_oval():
+    from facemocap.synth.occluders import draw_lookalike
+    img = np.full((96, 96, 3), 128, np.uint8)
+    a = draw_lookalike(img, (48.0, 48.0), 40.0, (0.6, 0.7, 0.9), np.random.default_rng(3))
+    b = draw_lookalike(img, (48.0, 48.0), 40.0, (0.6, 0.7, 0.9), np.random.default_rng(3))
+    assert a.dtype == np.uint8 and a.shape == img.shape and np.array_equal(a, b)
+    assert np.abs(a[38:58, 38:58].astype(int) - 128).mean() > 5      # the oval is drawn
+    assert np.array_equal(a[:8, :8], img[:8, :8])                    # far outside it, nothing changes
