@@ -284,6 +284,7 @@ def main(argv: list[str] | None = None) -> int:
             "count": args.count, "val_count": args.val_count, "task": args.task,
             "info_keys": list(EYE_INFO_KEYS if eyes else INFO_KEYS),
             "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
+            "lookalike_fraction": 0.0 if eyes else LOOKALIKE_FRACTION,
             "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
