@@ -114,7 +114,7 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     from facemocap.server.pipeline import confirmed_by, search_faces
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, extra) = faces(26)             # held-out render 25: yaw 30 deg
+    *_, (_, _, image, points, extra) = faces(7)              # held-out render 6: yaw -31 deg
     assert not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))   # the premise
     r = landmarks_for_image(image, model=packaged)
     assert r.points is not None and point_errors(r.points, points).mean() < 0.08
@@ -143,7 +143,7 @@ def test_a_false_positive_loses_to_the_face_the_model_finds_itself(packaged):
     import facemocap.server.pipeline as pipeline
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, _) = faces(26)                 # the face the cascade misses (above)
+    *_, (_, _, image, points, _) = faces(7)                  # the face the cascade misses (above)
     corner = (2.0, 2.0, 50.0, 50.0)                          # a false positive far from it
     wrong = landmarks_for_image(image, model=packaged, detector=OneBox(corner), search=False)
     assert wrong.face_confidence < pipeline.SURE_THRESHOLD and point_errors(wrong.points, points).mean() > 0.3
@@ -217,3 +217,16 @@ def test_a_jittered_read_is_the_mean_of_its_crops_and_only_the_last_pass_is_jitt
     jittered = list(passes(packaged, image, first, 2, True, STILL_JITTER))
     np.testing.assert_array_equal(plain[1].points, jittered[1].points)           # only the last pass
     assert not np.array_equal(plain[2].points, jittered[2].points)
+
+
+def test_held_out_lookalikes_stay_clear_of_the_face():
+    """``synth_set --lookalikes``: the same faces, with face-sized non-faces drawn only outside the
+    face's box (detect mode must not prefer them)."""
+    from facemocap.server.crop import box_of
+    from facemocap.tools.synth_set import faces
+    (_, _, plain, points, _), = faces(1)
+    (_, _, busy, points2, _), = faces(1, lookalikes=3)
+    assert np.array_equal(points, points2)
+    x0, y0, x1, y1 = (int(round(v)) for v in box_of(points))
+    assert np.array_equal(plain[y0:y1, x0:x1], busy[y0:y1, x0:x1])
+    assert not np.array_equal(plain, busy)
