@@ -357,10 +357,15 @@ def test_subscribe_reconnects_with_backoff():
         second = FrameServer(ServerOptions(port=port), codec=FrameCodec(DUMMY_FEATURES, DUMMY_STAGES)).start()
         try:
             with DummyPublisher(second, fps=100):
-                got.append(next(it).frame_id)
+                # Frames the first server sent before it closed may still be unread in the socket
+                # (seen under heavy load): they come first. The frame after the reconnect is the second's.
+                for _ in range(50):
+                    got.append(next(it).frame_id)
+                    if stats.reconnects:
+                        break
         finally:
             second.close()
-    assert stats.reconnects == 1 and len(got) == 2
+    assert stats.reconnects == 1 and len(got) >= 2
 
 
 def test_async_client():
