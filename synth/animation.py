@@ -32,13 +32,22 @@ def _bump(t, start, rise, hold, fall):
     return s(up) * (1 - s(down))
 
 
+def renderer_digest() -> str:
+    """A digest of the renderer's own source: a disk cache made by another renderer is not reused
+    (a version number kept by hand was not bumped through sessions 3-8's renderer changes)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 class SyntheticFace:
     """An animated rendered face. frame(i) -> (BGR uint8 image (height, width, 3), truth dict)."""
 
     BLINKS = (0.9, 3.3, 5.4)          # both eyes, seconds into the loop
     WINKS = ((2.1, "left"), (4.5, "right"))
 
-    VERSION = 2                       # bump when the renderer's output changes (invalidates disk caches)
+    VERSION = 2                       # bump when the cache file's layout changes
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
                  loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
@@ -73,7 +82,7 @@ class SyntheticFace:
         cache_dir = cache_dir if cache_dir is not None else os.environ.get("FACEMOCAP_SYNTH_CACHE")
         self._cache_file = None
         if cache_dir:
-            key = json.dumps([self.VERSION, self.width, self.height, self.fps, self.seed, self.frames,
+            key = json.dumps([self.VERSION, renderer_digest(), self.width, self.height, self.fps, self.seed, self.frames,
                               self.face_px, self.render_scale])
             self._cache_file = Path(cache_dir) / f"synthface-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
             self._load()

@@ -148,6 +148,18 @@ def test_synthetic_face_disk_cache_round_trip(tmp_path):
         assert np.array_equal(truth["landmarks"], truth2["landmarks"]) and truth["blink"] == truth2["blink"]
 
 
+def test_a_disk_cache_from_another_renderer_is_not_reused(tmp_path, monkeypatch):
+    import facemocap.synth.animation as animation
+
+    a = animation.SyntheticFace(width=160, height=120, fps=10, seed=2, loop_seconds=0.3, cache_dir=tmp_path)
+    for i in range(a.frames):                                 # the full pass writes the cache
+        a.frame(i)
+    assert list(tmp_path.glob("synthface-*.npz"))
+    monkeypatch.setattr(animation, "renderer_digest", lambda: "another renderer")
+    b = animation.SyntheticFace(width=160, height=120, fps=10, seed=2, loop_seconds=0.3, cache_dir=tmp_path)
+    assert len(b._cache) == 0
+
+
 def test_labels_sit_on_what_they_name_in_the_image():
     """Open mouth: between the inner lips is the dark cavity. Open eyes: between the lids is the eye
     (darker than the cheek below it, the iris faces the camera)."""
