@@ -156,7 +156,7 @@ def draw_lookalike(img, center, size, skin, rng):
     shade = 0.85 + rng.uniform(0.1, 0.8) * (np.cos(light) * u / ax + np.sin(light) * v / ay) * 0.5
     tex = 1 + rng.uniform(0.1, 0.7) * _fractal(rng, h, w, 5)
     col = base * (shade * tex)[..., None]
-    if rng.random() < 0.3:       # a lens: dark rings and a bright glint
+    if rng.random() < 0.3:       # a lens: dark concentric rings
         ring = 0.5 + 0.5 * np.cos(r * rng.uniform(8, 20))
         col *= (1 - rng.uniform(0.3, 0.8) * ring * (r < 0.8))[..., None]
     for _ in range(int(rng.integers(0, 4))):

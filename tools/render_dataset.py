@@ -133,8 +133,13 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     for n, kind in enumerate(kinds):
         c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
         if lookalike is not None and n == 0:   # the crop a detector or the search would make on it
+            from facemocap.server.crop import box_of
             at, px = lookalike
             c, side = at + rng.normal(0, 0.05 * px, 2), crop_scale * px * np.exp(rng.normal(0, 0.1))
+            x0, y0, x1, y1 = box_of(pts)                # shift and scale against the face, as placement's
+            box_side = max(x1 - x0, y1 - y0)
+            shift = float(np.hypot(c[0] - (x0 + x1) / 2, c[1] - (y0 + y1) / 2) / box_side)
+            scale = side / (crop_scale * box_side)
         image, points = crop_sample(gray, pts, c, side, angle, size)
         values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
         row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
