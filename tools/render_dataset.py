@@ -65,6 +65,14 @@ def crop_sample(gray: np.ndarray, pts: np.ndarray, center, side: float, angle: f
     return crop(gray, m, size), (to_crop(pts, m) / size).astype(np.float32)
 
 
+def face_box(pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre, longer side) of the tight box of the 68 points: what crop shifts and scales are against."""
+    from facemocap.server.crop import box_of
+
+    x0, y0, x1, y1 = box_of(pts)
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2]), max(x1 - x0, y1 - y0)
+
+
 def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator, crop_scale: float):
     """(center, side, angle, shift, scale, angle_err) of one crop of the given kind.
 
@@ -73,11 +81,9 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
     from the detector's box (larger error, no roll). Negatives are placements the tracker must
     reject: far off (half a face or background only), far too large or far too small.
     """
-    from facemocap.server.crop import box_of, eye_line_angle
+    from facemocap.server.crop import eye_line_angle
 
-    x0, y0, x1, y1 = box_of(pts)
-    box_c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
-    box_side = max(x1 - x0, y1 - y0)
+    box_c, box_side = face_box(pts)
     nominal = crop_scale * box_side
     direction = rng.uniform(0, 2 * np.pi)
     unit = np.array([np.cos(direction), np.sin(direction)])
@@ -133,13 +139,10 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     for n, kind in enumerate(kinds):
         c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
         if lookalike is not None and n == 0:   # the crop a detector or the search would make on it
-            from facemocap.server.crop import box_of
             at, px = lookalike
             c, side = at + rng.normal(0, 0.05 * px, 2), crop_scale * px * np.exp(rng.normal(0, 0.1))
-            x0, y0, x1, y1 = box_of(pts)                # shift and scale against the face, as placement's
-            box_side = max(x1 - x0, y1 - y0)
-            shift = float(np.hypot(c[0] - (x0 + x1) / 2, c[1] - (y0 + y1) / 2) / box_side)
-            scale = side / (crop_scale * box_side)
+            box_c, box_side = face_box(pts)             # shift and scale against the face, as placement's
+            shift, scale = float(np.linalg.norm(c - box_c) / box_side), side / (crop_scale * box_side)
         image, points = crop_sample(gray, pts, c, side, angle, size)
         values = {**info, "kind": kind, "shift": shift, "scale": scale, "angle_err": angle_err}
         row = np.array([float(values.get(k, np.nan)) for k in INFO_KEYS], np.float32)
