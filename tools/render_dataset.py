@@ -109,8 +109,10 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
     return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
 
 
-def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE):
-    """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index)."""
+def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE,
+                 lookalike_fraction: float = LOOKALIKE_FRACTION):
+    """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index) and the
+    share of negatives cut on a lookalike (the same faces whatever that share is)."""
     from facemocap.synth import render, sample_face
 
     rng = np.random.default_rng([seed, SPLITS[split], index])
@@ -127,7 +129,7 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
     pts = np.asarray(pts, np.float32)
     lookalike = None
-    if negative and rng.random() < LOOKALIKE_FRACTION:
+    if negative and rng.random() < lookalike_fraction:
         # On the side of the canvas away from the face, which sits near a corner.
         from facemocap.synth.occluders import draw_lookalike
         px = float(rng.uniform(*LOOKALIKE_PX))
@@ -194,12 +196,12 @@ def shard_path(out: Path, split: str, shard: int) -> Path:
 
 def render_shard(job: tuple) -> tuple[str, int, float]:
     """Render one shard to disk (atomically, so a killed job leaves no half file)."""
-    out, split, shard, seed, size, crop_scale, count, task = job
+    out, split, shard, seed, size, crop_scale, count, task, options = job
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
     start = shard * SHARD
     n = min(SHARD, count - start)
-    samples = [s for j in range(n) for s in TASKS[task](seed, split, start + j, size, crop_scale)]
+    samples = [s for j in range(n) for s in TASKS[task](seed, split, start + j, size, crop_scale, **options)]
     images, points, conf, info = (np.stack(v) for v in zip(*samples))
     path = shard_path(Path(out), split, shard)
     tmp = path.with_suffix(".tmp.npz")
@@ -246,7 +248,8 @@ def progress(done: int, total: int, t0: float, rendered: int) -> None:
 
 
 def render_split(out: Path, split: str, count: int, seed: int, workers: int, size: int, crop_scale: float,
-                 task: str = "face") -> None:
+                 task: str = "face", **options) -> None:
+    """Render the split's missing shards; ``options`` go to the task's sample function."""
     (out / split).mkdir(parents=True, exist_ok=True)
     shards = range((count + SHARD - 1) // SHARD)
     todo = [s for s in shards if not shard_path(out, split, s).exists()]
@@ -254,7 +257,7 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
     print(f"{split}: {count} renders ({count * CROPS_PER_RENDER} samples) in {len(shards)} shards, "
           f"{len(todo)} to render", file=sys.stderr)
     t0, rendered = time.perf_counter(), 0
-    jobs = [(str(out), split, s, seed, size, crop_scale, count, task) for s in todo]
+    jobs = [(str(out), split, s, seed, size, crop_scale, count, task, options) for s in todo]
     pool = Pool(workers) if workers > 1 else None
     try:
         for _path, n, _secs in (pool.imap_unordered(render_shard, jobs) if pool else map(render_shard, jobs)):
@@ -282,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="face: face crops for the landmark model; eyes: eye crops for the eye model")
     ap.add_argument("--size", type=int, help=f"crop side (default {INPUT_SIZE}, eyes {EYE_SIZE})")
     ap.add_argument("--crop-scale", type=float, help=f"crop / box side (default {CROP_SCALE}, eyes {EYE_SCALE})")
+    ap.add_argument("--lookalikes", type=float, default=LOOKALIKE_FRACTION,
+                    help=f"face task: share of negative renders cut on a lookalike (default {LOOKALIKE_FRACTION})")
     args = ap.parse_args(argv)
     eyes = args.task == "eyes"
     args.size = args.size or (EYE_SIZE if eyes else INPUT_SIZE)
@@ -292,19 +297,21 @@ def main(argv: list[str] | None = None) -> int:
             "count": args.count, "val_count": args.val_count, "task": args.task,
             "info_keys": list(EYE_INFO_KEYS if eyes else INFO_KEYS),
             "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
-            "lookalike_fraction": 0.0 if eyes else LOOKALIKE_FRACTION,
+            "lookalike_fraction": 0.0 if eyes else args.lookalikes,
             "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
-        for key in ("input_size", "crop_scale", "seed", "shard"):
-            if old.get(key) != meta[key]:
+        before = {"lookalike_fraction": 0.0}     # sets rendered before the option had no lookalikes
+        for key in ("input_size", "crop_scale", "seed", "shard", "lookalike_fraction"):
+            if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
-        render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task)
+        options = {} if eyes else {"lookalike_fraction": args.lookalikes}
+        render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0
 
