@@ -64,6 +64,14 @@ _FRONT = _knots([(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0
 _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
                 (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.42), (1.43, -0.95)])
 
+# Full faces (Identity.fullness 1): soft tissue outside the jaw line. Jowls widen the outline from the
+# cheeks down by up to FULL_JOWL U, and a double chin hangs the underside up to FULL_SAG U below the
+# chin. The jaw points stay on the lean face's outline: 300-W annotators trace the jaw line on full
+# faces, inside the face's silhouette (session 10's AFW sheet: the model, which had only seen lean
+# renders whose outline is the jaw, put full faces' jaws on their silhouettes and necks).
+FULL_JOWL, FULL_SAG, FULL_TUCK = 0.10, 0.12, 0.35   # TUCK: the sagging underside meets the neck further back
+_JOWL_FROM, _SAG_FROM = 0.3, _lower(1.3)
+
 # Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16). The jaw's ends sit
 # at eye level as in the template (0.01 U below the eye line; 0.04 U before session 7).
 _JAW_Y = np.array([_lower(y) for y in (-0.005, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385)])
@@ -92,12 +100,14 @@ def _gauss(dx, sx, dy, sy):
 class _Profile:
     """A smooth function of y from knots: linear interpolation on a fine grid, then Gaussian smoothing."""
 
-    _GRID = np.linspace(Y_TOP, Y_BOTTOM, 1152)
+    _STEP = (Y_BOTTOM - Y_TOP) / 1151
+    # Far enough below Y_BOTTOM for the longest, fullest face; the points up to Y_BOTTOM are as before.
+    _GRID = Y_TOP + _STEP * np.arange(int(round((Y_BOTTOM + 0.5 - Y_TOP) / _STEP)) + 1)
 
     def __init__(self, knots, smooth=0.06):
         ky, kv = np.array(knots, dtype=np.float64).T
         values = np.interp(self._GRID, ky, kv)
-        step = self._GRID[1] - self._GRID[0]
+        step = self._STEP
         half = int(3 * smooth / step)
         kernel = np.exp(-0.5 * (np.arange(-half, half + 1) * step / smooth) ** 2)
         padded = np.pad(values, half, mode="edge")
@@ -137,6 +147,7 @@ class Identity:
     eye_asym: float = 0.0           # the image-right eye sits this much lower (U) than the left
     brow_asym: float = 0.0          # the image-right brow sits this much higher (U)
     temples: float = 0.0            # the outline above the eyes narrowed by this fraction (0.6 U up and above)
+    fullness: float = 0.0           # 0 lean .. 1 full: jowls and a double chin outside the jaw line
 
 
 @dataclass
@@ -165,7 +176,8 @@ class HeadShape:
         i = ident
         fl = i.face_length
 
-        def below(y):  # stretch heights below the eyes by the face length
+        def below(y):  # stretch heights below the eyes by the face length; a full face's underside hangs
+            y = y + i.fullness * FULL_SAG * smoothstep(_SAG_FROM, Y_BOTTOM, y)
             return y * fl if y > 0 else y * i.forehead if y < -0.3 else y
 
         width = []
@@ -179,8 +191,9 @@ class HeadShape:
                 # across the zygomatic arches, Farkas); a model that only saw straight temples places the
                 # jaw's ends low on real faces (docs/model.md, "What the errors say").
                 scale *= 1 - i.temples * min(1.0, -y / 0.6)
-            width.append((below(y), w * scale * (1.04 if y > -0.4 else 1.0)))   # perspective narrows the outline
-        self.y_bottom = Y_BOTTOM * fl
+            jowl = i.fullness * FULL_JOWL * smoothstep(_JOWL_FROM, 0.9, y) * (w > 0)
+            width.append((below(y), w * scale * (1.04 if y > -0.4 else 1.0) + jowl))   # perspective narrows the outline
+        self.y_bottom = below(Y_BOTTOM)
         self.y_top = Y_TOP * i.forehead
         # Section envelope uses the identity's own extent.
         self._mid = (self.y_top + self.y_bottom) / 2
@@ -188,8 +201,11 @@ class HeadShape:
         ys = np.array([y for y, _ in width])
         env = np.maximum(self.envelope(ys), 0.12)
         self._w = _Profile([(y, w / e) for (y, w), e in zip(width, env)], smooth=0.05)
-        front = [(below(y), z * (i.head_depth if y < 0 else 1.0)) for y, z in _FRONT]
-        back = [(below(y), z * i.head_depth if z > 0 else z) for y, z in _BACK]
+        def tuck(y, z):
+            return z + i.fullness * FULL_TUCK * smoothstep(_SAG_FROM, Y_BOTTOM, y)
+
+        front = [(below(y), tuck(y, z * (i.head_depth if y < 0 else 1.0))) for y, z in _FRONT]
+        back = [(below(y), tuck(y, z * i.head_depth if z > 0 else z)) for y, z in _BACK]
         fy = np.array([y for y, _ in front])
         by = np.array([y for y, _ in back])
         yy = np.union1d(fy, by)
@@ -199,6 +215,15 @@ class HeadShape:
         self._zc = _Profile(list(zip(yy, (zf + zb) / 2)), smooth=0.06)
         self._d = _Profile(list(zip(yy, (zb - zf) / 2 / env)), smooth=0.06)
         self._layout()
+
+    def lean(self) -> "HeadShape":
+        """This head without its fullness: its outline is the jaw line that the jaw points follow."""
+        if self.ident.fullness == 0:
+            return self
+        if not hasattr(self, "_lean"):
+            from dataclasses import replace
+            self._lean = HeadShape(replace(self.ident, fullness=0.0))
+        return self._lean
 
     # -- sections ---------------------------------------------------------------------------
     def alpha_of_y(self, y):

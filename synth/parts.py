@@ -502,7 +502,7 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
     y0, y1 = 0.85, min(y_max, 5.0)
     if y1 <= y0:
         return out
-    nw, drop = look.neck_width, look.neck_length
+    nw, drop = look.neck_width * (1 + 0.3 * head.ident.fullness), look.neck_length   # full faces, thick necks
     skin = np.asarray(look.skin, np.float32) * look.neck_tone
     shirt = np.asarray(look.shirt_color, np.float32)
     arc = np.radians(110)

@@ -111,10 +111,12 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     w = head.jaw_weight(x, chart[idx, 1])
     w[fixed] = wj[idx][fixed]
     pts[idx] = head.deform(p, x, chart[idx, 1], e, w)
-    # Jaw: landmark marching along each point's candidate curve.
-    th, yy = jaw_candidates(head)
+    # Jaw: landmark marching along each point's candidate curve, on the lean head (a full face's jowls
+    # and double chin lie outside the jaw line; see head.FULL_JOWL).
+    jaw = head.lean()
+    th, yy = jaw_candidates(jaw)
     d = 1e-3
-    p0, pt, py = _surface(head, e, np.stack([th, th + d, th]), np.stack([yy, yy, yy + d]))
+    p0, pt, py = _surface(jaw, e, np.stack([th, th + d, th]), np.stack([yy, yy, yy + d]))
     n = np.cross(py - p0, pt - p0)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     # The chin curve runs along y, so its cross product flips with theta's sign at 0: orient outward.
@@ -261,6 +263,7 @@ def _lowest_visible_y(cam: Camera, height: int) -> float:
 # Random faces. Distributions are centred on real faces (see docs/renderer.md) with the
 # expressions a tracker must handle made common: closed eyes, winks, open mouths, smiles, brows.
 
+FULL_SHARE = 0.4            # faces with some fullness (head.FULL_JOWL), from 0.15 to 1
 _SKIN_LIGHT = np.array([0.70, 0.78, 0.92])
 _SKIN_DARK = np.array([0.16, 0.23, 0.36])
 _HAIR = [(0.05, 0.05, 0.06), (0.08, 0.10, 0.14), (0.10, 0.16, 0.26), (0.16, 0.26, 0.40),
@@ -373,6 +376,9 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     seed = int(rng.integers(2**31))
     # Drawn last, so that every other parameter of a sample is what it was before temples existed.
     ident.temples = float(rng.uniform(0.0, 0.4))
+    # Full faces (jowls, a double chin) are common in photos: AFW's largest jaw errors (session 10).
+    full = rng.random() < FULL_SHARE
+    ident.fullness = float(rng.uniform(0.15, 1.0)) if full else 0.0
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
 
 

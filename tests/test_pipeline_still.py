@@ -114,7 +114,7 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     from facemocap.server.pipeline import confirmed_by, search_faces
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, extra) = faces(7)              # held-out render 6: yaw -31 deg
+    *_, (_, _, image, points, extra) = faces(26)             # held-out render 25: yaw +30 deg
     assert not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))   # the premise
     r = landmarks_for_image(image, model=packaged)
     assert r.points is not None and point_errors(r.points, points).mean() < 0.08
@@ -143,7 +143,7 @@ def test_a_false_positive_loses_to_the_face_the_model_finds_itself(packaged):
     import facemocap.server.pipeline as pipeline
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, _) = faces(7)                  # the face the cascade misses (above)
+    *_, (_, _, image, points, _) = faces(26)                 # the face the cascade misses (above)
     corner = (2.0, 2.0, 50.0, 50.0)                          # a false positive far from it
     wrong = landmarks_for_image(image, model=packaged, detector=OneBox(corner), search=False)
     assert wrong.face_confidence < pipeline.SURE_THRESHOLD and point_errors(wrong.points, points).mean() > 0.3

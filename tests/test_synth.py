@@ -272,3 +272,29 @@ def test_lookalike_changes_only_its_oval():
     assert a.dtype == np.uint8 and a.shape == img.shape and np.array_equal(a, b)
     assert np.abs(a[38:58, 38:58].astype(int) - 128).mean() > 5      # the oval is drawn
     assert np.array_equal(a[:8, :8], img[:8, :8])                    # far outside it, nothing changes
+
+
+def test_a_full_face_keeps_its_jaw_points_on_the_jaw_line_inside_its_outline():
+    """Fullness (jowls, a double chin) widens the outline and hangs the chin lower, while the jaw
+    points stay on the lean face's jaw line, where 300-W annotators put them on full faces: a model
+    that saw only lean renders put full real faces' jaws on their silhouettes (docs/renderer.md)."""
+    from facemocap.synth.head import HeadShape
+    from facemocap.synth.scene import landmarks_3d
+
+    lean = FaceParams(scene=replace(FaceParams().scene, background="plain"))
+    full = replace(lean, identity=replace(lean.identity, fullness=1.0))
+    cam = np.array([0.0, 0.3, -20.0])
+    a, b = (landmarks_3d(HeadShape(p.identity), p.expression, cam) for p in (lean, full))
+    np.testing.assert_allclose(b[:17], a[:17], atol=1e-9)          # the jaw line does not move
+    np.testing.assert_allclose(b[17:, :2], a[17:, :2], atol=0.01)  # nor the rest, seen frontally
+    (img_a, pts_a, _), (img_b, pts_b, _) = (render(p, 200, 200, face_px=110) for p in (lean, full))
+    np.testing.assert_allclose(pts_b, pts_a, atol=0.1)            # pixels (mouth corners ride the cheeks)
+    bg = img_a[2, 2].astype(int)
+    for k in (3, 4, 12, 13):                                      # the lower cheeks, above the neck
+        x, y = int(round(pts_a[k, 0])), int(round(pts_a[k, 1]))
+        out = -3 if k < 8 else 3
+        assert np.abs(img_a[y, x + out].astype(int) - bg).sum() <= 30, k   # lean: the label is the outline
+        assert np.abs(img_b[y, x + out].astype(int) - bg).sum() > 30, k    # full: the face goes on
+    rng = np.random.default_rng(5)
+    share = np.mean([sample_face(rng).identity.fullness > 0 for _ in range(300)])
+    assert 0.3 < share < 0.5
