@@ -21,7 +21,7 @@ surface turns away from the camera (landmark marching).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -221,7 +221,6 @@ class HeadShape:
         if self.ident.fullness == 0:
             return self
         if not hasattr(self, "_lean"):
-            from dataclasses import replace
             self._lean = HeadShape(replace(self.ident, fullness=0.0))
         return self._lean
 
