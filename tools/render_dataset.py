@@ -40,7 +40,8 @@ NEGATIVE_FRACTION = 0.15 # share of renders whose crops are negatives
 CANVAS = 128             # render size (the cost grows with the face size, less with the canvas)
 FACE_PX = (40, 62)       # tight-box width of the rendered face; the 80 px crop then resamples ~1:1
 NEG_FACE_PX = (26, 44)   # negatives: a smaller face, placed off-centre to leave background around it
-LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a face-sized non-face
+LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a face-sized non-face (v0.9.0's
+                         # recipe; v0.10.0 is trained with --lookalikes 0: they cost real faces confidence)
 LOOKALIKE_PX = (36, 62)  # its size, as a face's tight box (synth.occluders.draw_lookalike)
 SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
