@@ -176,8 +176,11 @@ class HeadShape:
         i = ident
         fl = i.face_length
 
+        def underside(y):  # 0 above the chin, 1 at its bottom: where a full face sags (down) and tucks (back)
+            return smoothstep(_SAG_FROM, Y_BOTTOM, y)
+
         def below(y):  # stretch heights below the eyes by the face length; a full face's underside hangs
-            y = y + i.fullness * FULL_SAG * smoothstep(_SAG_FROM, Y_BOTTOM, y)
+            y = y + i.fullness * FULL_SAG * underside(y)
             return y * fl if y > 0 else y * i.forehead if y < -0.3 else y
 
         width = []
@@ -202,7 +205,7 @@ class HeadShape:
         env = np.maximum(self.envelope(ys), 0.12)
         self._w = _Profile([(y, w / e) for (y, w), e in zip(width, env)], smooth=0.05)
         def tuck(y, z):
-            return z + i.fullness * FULL_TUCK * smoothstep(_SAG_FROM, Y_BOTTOM, y)
+            return z + i.fullness * FULL_TUCK * underside(y)
 
         front = [(below(y), tuck(y, z * (i.head_depth if y < 0 else 1.0))) for y, z in _FRONT]
         back = [(below(y), tuck(y, z * i.head_depth if z > 0 else z)) for y, z in _BACK]

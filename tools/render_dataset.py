@@ -68,10 +68,10 @@ def crop_sample(gray: np.ndarray, pts: np.ndarray, center, side: float, angle: f
 
 def face_box(pts: np.ndarray) -> tuple[np.ndarray, float]:
     """(centre, longer side) of the tight box of the 68 points: what crop shifts and scales are against."""
-    from facemocap.server.crop import box_of
+    from facemocap.server.crop import crop_for_points
 
-    x0, y0, x1, y1 = box_of(pts)
-    return np.array([(x0 + x1) / 2, (y0 + y1) / 2]), max(x1 - x0, y1 - y0)
+    center, side, _ = crop_for_points(pts, 1.0, level=False)   # the runtime's crop at scale 1
+    return np.array(center), side
 
 
 def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator, crop_scale: float):
