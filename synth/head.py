@@ -78,6 +78,7 @@ _JAW_Y = np.array([_lower(y) for y in (-0.005, 0.246, 0.47, 0.689, 0.894, 1.074,
 
 HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
 JAW_MAX_ANGLE = np.radians(27.0)
+LIP_PART_UPPER, LIP_PART_LOWER = 0.055, 0.075   # lips apart without the jaw, at lip_part 1 (U; see deform)
 
 
 def _alpha_of_y(y):
@@ -442,9 +443,12 @@ class HeadShape:
             d[..., 0] -= 0.35 * e.pucker * xm * gm
             d[..., 2] -= 0.07 * e.pucker * gm
             if e.lip_part:
+                # At 1 the upper lip rises over the upper incisors' crowns and the lower lip drops
+                # off the lower ones: 0.13 U (about 12 mm) between the lips, a toothy smile's gap
+                # (crowns about 10 / 9 mm). Was 0.07 U: a sliver of teeth where real smiles show a band.
                 wj = self.jaw_weight(xm, ym)
                 gl = _gauss(xm, 0.28, ym - my, 0.12)
-                d[..., 1] += e.lip_part * gl * (0.045 * wj - 0.025 * (1 - wj))
+                d[..., 1] += e.lip_part * gl * (LIP_PART_LOWER * wj - LIP_PART_UPPER * (1 - wj))
             out[mouth] += d
         brows = (y < 0.05) & (y > -0.9) & (ax < 1.05)
         if np.any(brows) and (e.brow_left or e.brow_right or e.brow_frown):

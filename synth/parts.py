@@ -431,7 +431,9 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
         r = (0.23 if upper else 0.21) * mw
         n_phi = max(8, int(np.ceil(np.radians(130) * r / spacing * 1.5)))
         phi = np.linspace(-np.radians(65), np.radians(65), n_phi)
-        top, bottom = ((my - 0.08, my + 0.02 * look.teeth_show) if upper else (my - 0.03 * look.teeth_show, my + 0.08))
+        # Crowns about 0.11 / 0.09 U tall (10 / 8 mm) above and below the slit, gums beyond, so that
+        # lips parted as far as a smile's (LIP_PART_*) still show teeth and not the gums.
+        top, bottom = ((my - 0.16, my + 0.02 * look.teeth_show) if upper else (my - 0.03 * look.teeth_show, my + 0.14))
         ys = np.linspace(top, bottom, max(3, int(np.ceil((bottom - top) / spacing * 1.5))))
         P, Y = np.meshgrid(phi, ys)
         tp = np.stack([r * np.sin(P), Y, zs + 0.05 + r * (1 - np.cos(P))], -1).reshape(-1, 3)
@@ -440,7 +442,7 @@ def mouth_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[
         seam = np.abs(((arc / 0.085) + 0.5) % 1.0 - 0.5) < 0.06
         tc = np.tile(np.asarray(look.teeth_color, np.float32), (len(tp), 1))
         tc[seam] *= 0.55
-        gum = (Y.ravel() < my - 0.045) if upper else (Y.ravel() > my + 0.05)
+        gum = (Y.ravel() < my - 0.11) if upper else (Y.ravel() > my + 0.09)
         tc[gum] = np.asarray(look.lip_color, np.float32) * 0.9
         if not upper:
             tp = rotate_jaw(tp, angle)
