@@ -95,6 +95,21 @@ def test_smile_widens_and_lifts_the_mouth_corners():
     assert smile[48, 1] < neutral[48, 1] - 2 and smile[54, 1] < neutral[54, 1] - 2
 
 
+def test_a_toothy_smile_shows_a_band_of_teeth_between_the_lips():
+    """Lips parted over closed teeth (a broad smile) open about 12 mm, as real ones do, and what shows
+    between them is teeth (bright), all the way from the upper inner lip to the lower one."""
+    p = FaceParams(expression=Expression(smile=1.0, lip_part=1.0))
+    img, pts, _ = render(p, 240, 240, face_px=140)
+    eye_corners = np.linalg.norm(pts[36] - pts[45])
+    gaps = np.linalg.norm(pts[[61, 62, 63]] - pts[[67, 66, 65]], axis=1) / eye_corners
+    assert gaps.min() > 0.1
+    gray = img.astype(float).mean(axis=2)
+    cheek = gray[int(round((pts[2, 1] + pts[31, 1]) / 2)), int(round((pts[2, 0] + pts[31, 0]) / 2))]
+    for t in (0.25, 0.5, 0.75):   # down the middle, from the upper inner lip toward the lower
+        x, y = pts[62] + t * (pts[66] - pts[62])
+        assert gray[int(round(y)), int(round(x))] > cheek
+
+
 def test_raised_brows_move_up_and_eyes_stay():
     _, neutral, _ = render(FaceParams())
     _, raised, _ = render(FaceParams(expression=Expression(brow_left=1.0, brow_right=1.0)))
