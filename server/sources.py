@@ -48,7 +48,13 @@ class SourceOptions:
 
 
 class _Pacer:
-    """Sleeps so that frame i is delivered at start + i / fps (no drift; late frames are not delayed)."""
+    """Sleeps so that frame i is delivered at start + i / fps (no drift; late frames are not delayed).
+
+    A source more than a frame behind (a slow render, a stall, a suspended process) starts the
+    schedule again from now instead of racing to catch up: a burst of frames at full speed is what a
+    camera never sends, and latest-wins subscribers would drop all but the last of it. (Before, only a
+    lag over a second did: the synthetic face's first loop, rendered at ~11 fps, ended in a burst.)
+    """
 
     def __init__(self, fps: float | None, enabled: bool):
         self.period = 1.0 / fps if (enabled and fps and fps > 0) else 0.0
@@ -64,7 +70,7 @@ class _Pacer:
         due = self.start + self.count * self.period
         if due > now:
             time.sleep(due - now)
-        elif now - due > 1.0:          # a long stall (e.g. a suspended process): do not race to catch up
+        elif now - due > self.period:
             self.start, self.count = now, 0
         self.count += 1
 

@@ -60,6 +60,24 @@ def test_video_is_paced_at_its_frame_rate_unless_told_not_to(video):
         assert src._pacer.period == 0.0                      # --no-pace: never sleeps
 
 
+def test_a_source_that_was_slow_does_not_burst_when_it_speeds_up(monkeypatch):
+    """The synthetic face renders its first loop at ~11 fps, then plays from memory: the pacer must go
+    on at 30 fps from there, not race through the second it fell behind (latest-wins viewers dropped
+    that burst). A fake clock: frames 0-15 take 90 ms each to make (0.9 s behind by then), the rest nothing."""
+    import facemocap.server.sources as sources
+    clock = [0.0]
+    monkeypatch.setattr(sources.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(sources.time, "sleep", lambda s: clock.__setitem__(0, clock[0] + s))
+    pacer, delivered = sources._Pacer(30.0, True), []
+    for i in range(60):
+        clock[0] += 0.09 if i < 16 else 0.0
+        pacer.wait()
+        delivered.append(clock[0])
+    gaps = np.diff(delivered[15:])
+    assert np.sum(gaps < 1 / 30 - 1e-9) <= 1             # at most the one frame that was due (no burst)
+    assert np.allclose(gaps[1:], 1 / 30)                 # then 30 fps, without drift
+
+
 def test_video_loops(video):
     src = VideoSource(str(video), SourceOptions(pace=False, loop=True))
     with src:
