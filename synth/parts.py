@@ -146,6 +146,16 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
         thick = look.hair_volume * inside * (1 - 0.5 * smoothstep(0.2, 0.9, y))
         radial = np.stack([p[..., 0], -0.35 * smoothstep(0.0, -1.2, y), p[..., 2] - zc[:, None]], axis=-1)
         p = p + thick[..., None] * _unit(radial)
+    if look.beard_volume > 0 and look.facial_hair in ("beard", "goatee"):
+        # A full beard stands off the skin of the jaw and chin, outward and under the chin downward, so
+        # the face's outline is the beard's; the jaw points stay on the skin (landmarks_3d ignores it),
+        # as 300-W annotators trace the jaw under a beard. Its edge is a slope like the scalp hair's.
+        sigma = max(0.5 * look.beard_volume / coarse, 0.5)
+        grow = cv2.GaussianBlur(facial_hair(head, look, x, y, below_mouth=True), (0, 0), sigma, sigma,
+                                borderType=cv2.BORDER_REPLICATE)
+        thick = look.beard_volume * smoothstep(0.3, 0.8, grow)
+        radial = np.stack([p[..., 0], 0.8 * smoothstep(head.mouth_y, head.y_bottom, y), p[..., 2] - zc[:, None]], axis=-1)
+        p = p + thick[..., None] * _unit(radial)
     normals = _grid_normals(p)
     albedo, gloss = paint_head(head, e, look, x, y, theta_deg, hair, rng)
 
@@ -238,6 +248,28 @@ def _stretch_patch(head, e, p, x, wj, y_rows, facing, maps, spacing):
     if s is not None:
         s.coords += np.array([cols[0], rows[0]], np.float32)
     return s
+
+
+def facial_hair(head: HeadShape, look, x, y, below_mouth: bool = False) -> np.ndarray:
+    """Where the face's facial hair grows (0..1) at chart points; none on the lips. ``below_mouth``: only
+    the part under the mouth (jaw, chin), the part that a full beard's volume stands on."""
+    ax = np.abs(x)
+    fh = np.zeros(np.shape(x), np.float32)
+    jawline = smoothstep(0.35, 0.65, y) * (ax < 0.95)
+    if look.facial_hair in ("stubble", "beard"):
+        cheeks = smoothstep(0.2, 0.55, y) * smoothstep(0.05, 0.25, ax + (y - 0.3))
+        fh = np.maximum(fh, jawline * cheeks)
+    if look.facial_hair in ("moustache", "beard") and not below_mouth:
+        must = np.exp(-((x / 0.3) ** 2 + ((y - (head.mouth_y - 0.13)) / 0.05) ** 2))
+        fh = np.maximum(fh, must)
+    if look.facial_hair == "goatee":
+        fh = np.maximum(fh, np.exp(-((x / 0.2) ** 2 + ((y - (head.mouth_y + 0.35)) / 0.15) ** 2)))
+    up, lo = head.lip_outer(np.clip(x, -head.mouth_xc, head.mouth_xc))
+    fh[(y > up - 0.01) & (y < lo + 0.01) & (ax < head.mouth_xc)] = 0
+    if below_mouth:
+        fh *= smoothstep(head.mouth_y + 0.05, head.mouth_y + 0.2, y) + smoothstep(0.12, 0.3, ax - head.mouth_xc)
+        fh = np.minimum(fh, 1.0)
+    return fh
 
 
 def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng):
@@ -334,21 +366,7 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         tex *= (1 - np.clip(0.28 * look.age * wr, 0, 0.5))[..., None]
     # Facial hair.
     if look.facial_hair != "none":
-        fh = np.zeros(shape, np.float32)
-        jawline = smoothstep(0.35, 0.65, y) * (ax < 0.95)
-        if look.facial_hair in ("stubble", "beard"):
-            cheeks = smoothstep(0.2, 0.55, y) * smoothstep(0.05, 0.25, np.abs(ax - 0.0) + (y - 0.3))
-            fh = np.maximum(fh, jawline * cheeks)
-        if look.facial_hair in ("moustache", "beard"):
-            must = np.exp(-((x / 0.3) ** 2 + ((y - (head.mouth_y - 0.13)) / 0.05) ** 2))
-            fh = np.maximum(fh, must)
-        if look.facial_hair == "goatee":
-            fh = np.maximum(fh, np.exp(-((x / 0.2) ** 2 + ((y - (head.mouth_y + 0.35)) / 0.15) ** 2)))
-        # No hair on the lips.
-        up, lo = head.lip_outer(np.clip(x, -head.mouth_xc, head.mouth_xc))
-        on_lip = (y > up - 0.01) & (y < lo + 0.01) & (ax < head.mouth_xc)
-        fh[on_lip] = 0
-        fh *= front
+        fh = facial_hair(head, look, x, y) * front
         grain = np.clip(0.6 + 0.4 * _bank("pores", shape, rng), 0, 1)
         amount = fh * grain * (0.45 if look.facial_hair == "stubble" else 0.9)
         sel = amount > 0.01

@@ -39,6 +39,7 @@ class Look:
     hair_recess: float = 0.08
     sideburns: float = 1.0
     facial_hair: str = "none"                # none | stubble | moustache | beard | goatee
+    beard_volume: float = 0.0                # U a beard or goatee stands off the jaw and chin (parts.head_samples)
     iris_color: tuple = (0.12, 0.22, 0.35)
     iris_size: float = 1.0
     pupil: float = 0.4
@@ -379,6 +380,9 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     # Full faces (jowls, a double chin) are common in photos: AFW's largest jaw errors (session 10).
     full = rng.random() < FULL_SHARE
     ident.fullness = float(rng.uniform(0.15, 1.0)) if full else 0.0
+    # Beards with volume (1-3 cm) hide the jaw line under the outline: AFW's bearded faces read the
+    # jaw and mouth low (session 11). Drawn last, like fullness, for the same reason.
+    look.beard_volume = float(rng.uniform(0.1, 0.3)) if look.facial_hair in ("beard", "goatee") and rng.random() < 0.7 else 0.0
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
 
 

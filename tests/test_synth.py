@@ -313,3 +313,23 @@ def test_a_full_face_keeps_its_jaw_points_on_the_jaw_line_inside_its_outline():
     rng = np.random.default_rng(5)
     share = np.mean([sample_face(rng).identity.fullness > 0 for _ in range(300)])
     assert 0.3 < share < 0.5
+
+
+def test_a_beard_with_volume_hides_the_jaw_line_and_leaves_the_labels_on_it():
+    """A full beard stands off the jaw: the outline beside the lower cheeks is beard, while the jaw
+    points (and every other label) stay where they are on the skin, as 300-W annotators place them."""
+    shaven = FaceParams(scene=replace(FaceParams().scene, background="plain"),
+                        look=replace(FaceParams().look, facial_hair="beard"))
+    bearded = replace(shaven, look=replace(shaven.look, beard_volume=0.25))
+    (img_a, pts_a, _), (img_b, pts_b, _) = (render(p, 200, 200, face_px=110) for p in (shaven, bearded))
+    np.testing.assert_allclose(pts_b, pts_a, atol=1e-6)
+    bg = img_a[2, 2].astype(int)
+    for k in (4, 5, 11, 12):                                      # the lower cheeks, above the neck
+        x, y = int(round(pts_a[k, 0])), int(round(pts_a[k, 1]))
+        out = -3 if k < 8 else 3
+        assert np.abs(img_a[y, x + out].astype(int) - bg).sum() <= 30, k   # shaven: the label is the outline
+        assert np.abs(img_b[y, x + out].astype(int) - bg).sum() > 30, k    # bearded: the beard goes on
+    rng = np.random.default_rng(5)
+    looks = [sample_face(rng).look for _ in range(400)]
+    share = np.mean([lk.beard_volume > 0 for lk in looks])
+    assert 0.05 < share < 0.2 and all(lk.facial_hair in ("beard", "goatee") for lk in looks if lk.beard_volume)
