@@ -445,7 +445,7 @@ class HeadShape:
             if e.lip_part:
                 # At 1 the upper lip rises over the upper incisors' crowns and the lower lip drops
                 # off the lower ones: 0.13 U (about 12 mm) between the lips, a toothy smile's gap
-                # (crowns about 10 / 9 mm). Was 0.07 U: a sliver of teeth where real smiles show a band.
+                # (crowns about 10 / 8 mm). Was 0.07 U: a sliver of teeth where real smiles show a band.
                 wj = self.jaw_weight(xm, ym)
                 gl = _gauss(xm, 0.28, ym - my, 0.12)
                 d[..., 1] += e.lip_part * gl * (LIP_PART_LOWER * wj - LIP_PART_UPPER * (1 - wj))
