@@ -289,6 +289,14 @@ def test_lookalike_changes_only_its_oval():
     assert np.array_equal(a[:8, :8], img[:8, :8])                    # far outside it, nothing changes
 
 
+def _background_beside(img: np.ndarray, pts: np.ndarray, jaw_points) -> list[bool]:
+    """For each jaw point, whether the pixel 3 px outside it (away from the midline) is the plain
+    background of the image's corner."""
+    bg = img[2, 2].astype(int)
+    return [bool(np.abs(img[int(round(pts[k, 1])), int(round(pts[k, 0])) + (-3 if k < 8 else 3)].astype(int) - bg).sum() <= 30)
+            for k in jaw_points]
+
+
 def test_a_full_face_keeps_its_jaw_points_on_the_jaw_line_inside_its_outline():
     """Fullness (jowls, a double chin) widens the outline and hangs the chin lower, while the jaw
     points stay on the lean face's jaw line, where 300-W annotators put them on full faces: a model
@@ -304,12 +312,9 @@ def test_a_full_face_keeps_its_jaw_points_on_the_jaw_line_inside_its_outline():
     np.testing.assert_allclose(b[17:, :2], a[17:, :2], atol=0.01)  # nor the rest, seen frontally
     (img_a, pts_a, _), (img_b, pts_b, _) = (render(p, 200, 200, face_px=110) for p in (lean, full))
     np.testing.assert_allclose(pts_b, pts_a, atol=0.1)            # pixels (mouth corners ride the cheeks)
-    bg = img_a[2, 2].astype(int)
-    for k in (3, 4, 12, 13):                                      # the lower cheeks, above the neck
-        x, y = int(round(pts_a[k, 0])), int(round(pts_a[k, 1]))
-        out = -3 if k < 8 else 3
-        assert np.abs(img_a[y, x + out].astype(int) - bg).sum() <= 30, k   # lean: the label is the outline
-        assert np.abs(img_b[y, x + out].astype(int) - bg).sum() > 30, k    # full: the face goes on
+    lower_cheeks = (3, 4, 12, 13)                                 # above the neck
+    assert all(_background_beside(img_a, pts_a, lower_cheeks))    # lean: the label is the outline
+    assert not any(_background_beside(img_b, pts_a, lower_cheeks))  # full: the face goes on
     rng = np.random.default_rng(5)
     share = np.mean([sample_face(rng).identity.fullness > 0 for _ in range(300)])
     assert 0.3 < share < 0.5
@@ -323,12 +328,9 @@ def test_a_beard_with_volume_hides_the_jaw_line_and_leaves_the_labels_on_it():
     bearded = replace(shaven, look=replace(shaven.look, beard_volume=0.25))
     (img_a, pts_a, _), (img_b, pts_b, _) = (render(p, 200, 200, face_px=110) for p in (shaven, bearded))
     np.testing.assert_allclose(pts_b, pts_a, atol=1e-6)
-    bg = img_a[2, 2].astype(int)
-    for k in (4, 5, 11, 12):                                      # the lower cheeks, above the neck
-        x, y = int(round(pts_a[k, 0])), int(round(pts_a[k, 1]))
-        out = -3 if k < 8 else 3
-        assert np.abs(img_a[y, x + out].astype(int) - bg).sum() <= 30, k   # shaven: the label is the outline
-        assert np.abs(img_b[y, x + out].astype(int) - bg).sum() > 30, k    # bearded: the beard goes on
+    lower_cheeks = (4, 5, 11, 12)                                 # where the beard grows, above the neck
+    assert all(_background_beside(img_a, pts_a, lower_cheeks))    # shaven: the label is the outline
+    assert not any(_background_beside(img_b, pts_a, lower_cheeks))  # bearded: the beard goes on
     rng = np.random.default_rng(5)
     looks = [sample_face(rng).look for _ in range(400)]
     share = np.mean([lk.beard_volume > 0 for lk in looks])
