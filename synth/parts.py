@@ -97,6 +97,14 @@ def _alpha_by_arc_length(head: HeadShape, step: float):
     return np.interp(np.linspace(0.0, s[-1], n), s, a), float(np.max(np.maximum(w, d)))
 
 
+def _sloped(mask: np.ndarray, thickness: float, cell: float, lo: float, hi: float) -> np.ndarray:
+    """Where a shell of ``thickness`` stands on ``mask`` (a grid of ``cell`` U): the mask blurred over
+    about the shell's own thickness, then ramped from ``lo`` to ``hi``, so the shell's edge is a slope
+    (a wall of that height splats into stripes)."""
+    sigma = max(0.5 * thickness / cell, 0.5)
+    return smoothstep(lo, hi, cv2.GaussianBlur(mask, (0, 0), sigma, sigma, borderType=cv2.BORDER_REPLICATE))
+
+
 def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: float, rng,
                  cam_pos: np.ndarray, project=None, size: tuple[int, int] | None = None) -> list[Samples]:
     """Skin and hair of the head as an (alpha, theta) grid around the visible longitude theta_c.
@@ -140,9 +148,7 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
     if look.hair_volume > 0:
         # The shell rises over a distance about its own thickness inside the hairline, so its edge is
         # a slope (a wall of that height splats into stripes), and thins towards the nape.
-        sigma = max(0.5 * look.hair_volume / coarse, 0.5)
-        inside = smoothstep(0.5, 1.0, cv2.GaussianBlur(hair.astype(np.float32), (0, 0), sigma, sigma,
-                                                        borderType=cv2.BORDER_REPLICATE))
+        inside = _sloped(hair.astype(np.float32), look.hair_volume, coarse, 0.5, 1.0)
         thick = look.hair_volume * inside * (1 - 0.5 * smoothstep(0.2, 0.9, y))
         radial = np.stack([p[..., 0], -0.35 * smoothstep(0.0, -1.2, y), p[..., 2] - zc[:, None]], axis=-1)
         p = p + thick[..., None] * _unit(radial)
@@ -150,10 +156,7 @@ def head_samples(head: HeadShape, e: Expression, look, theta_c: float, spacing: 
         # A full beard stands off the skin of the jaw and chin, outward and under the chin downward, so
         # the face's outline is the beard's; the jaw points stay on the skin (landmarks_3d ignores it),
         # as 300-W annotators trace the jaw under a beard. Its edge is a slope like the scalp hair's.
-        sigma = max(0.5 * look.beard_volume / coarse, 0.5)
-        grow = cv2.GaussianBlur(facial_hair(head, look, x, y, below_mouth=True), (0, 0), sigma, sigma,
-                                borderType=cv2.BORDER_REPLICATE)
-        thick = look.beard_volume * smoothstep(0.3, 0.8, grow)
+        thick = look.beard_volume * _sloped(facial_hair(head, look, x, y, below_mouth=True), look.beard_volume, coarse, 0.3, 0.8)
         radial = np.stack([p[..., 0], 0.8 * smoothstep(head.mouth_y, head.y_bottom, y), p[..., 2] - zc[:, None]], axis=-1)
         p = p + thick[..., None] * _unit(radial)
     normals = _grid_normals(p)
