@@ -1,4 +1,4 @@
-"""Things in front of (or behind) the face: glasses, hand-like occluders, bars, distractor faces.
+"""Things in front of (or behind) the face: glasses, hands (and what they hold), bars, distractor faces.
 Labels are not changed by occluders (300-W labels occluded points where they are)."""
 
 from __future__ import annotations
@@ -53,42 +53,159 @@ def draw_glasses(img, head, e, cam, scene, light):
     return out
 
 
-def draw_hand(img, pts, skin, rng, light):
-    """A hand-like shape (palm and fingers) over part of the face, in a skin tone and lit simply."""
+# --- hands and the things they hold ------------------------------------------------------------------
+# Drawn as lit 2D primitives in the image plane (capsules for fingers, palms and arms, a sphere for a
+# microphone's head, a rounded slab for a phone), each shaded with the scene's own light the way
+# raster.shade lights the head, so a hand is as bright as the face beside it and its fingers are round,
+# with dark creases where they meet. Real hands at the face (AFW) rest a fist under the chin, lay
+# fingers over the mouth or cheek, or hold a microphone or a phone; the forearm leads out of the frame.
+
+HAND_POSES = ("open", "fist", "fingers", "microphone", "phone")
+HAND_POSE_P = (0.25, 0.25, 0.2, 0.18, 0.12)
+HAND_REGIONS = ((4, 13), (48, 68), (0, 17), (27, 36))    # landmark ranges: lower jaw, mouth, jaw, nose
+HAND_REGION_P = (0.35, 0.3, 0.2, 0.15)
+
+
+def _capsule(xx, yy, a, b, r, flat=1.0):
+    """Coverage and camera-space normals of a round bar from a to b (pixels) of radius r; ``flat`` < 1
+    flattens its cross-section (the back of a hand)."""
+    ab = np.subtract(b, a, dtype=np.float32)
+    t = np.clip(((xx - a[0]) * ab[0] + (yy - a[1]) * ab[1]) / max(float(ab @ ab), 1e-6), 0, 1)
+    vx, vy = xx - (a[0] + t * ab[0]), yy - (a[1] + t * ab[1])
+    d = np.hypot(vx, vy)
+    alpha = np.clip(r - d + 0.5, 0, 1)
+    s = np.clip(d / r, 0, 1) * flat / np.maximum(d, 1e-6)
+    n = np.stack([vx * s, vy * s, -np.sqrt(np.clip(1 - (d / r * flat) ** 2, 0, 1))], -1)
+    return alpha, n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def _slab(xx, yy, c, half, angle, corner):
+    """Coverage and normals of a rounded rectangle facing the camera (a phone), its rim rounded."""
+    ca, sa = np.cos(angle), np.sin(angle)
+    u, v = ca * (xx - c[0]) + sa * (yy - c[1]), -sa * (xx - c[0]) + ca * (yy - c[1])
+    qx, qy = np.abs(u) - (half[0] - corner), np.abs(v) - (half[1] - corner)
+    d = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0) - corner
+    alpha = np.clip(0.5 - d, 0, 1)
+    rim = np.clip(1 + d / max(corner, 1.0), 0, 1)            # 0 inside, 1 at the edge
+    gx, gy = np.sign(u) * (qx >= qy), np.sign(v) * (qy > qx)
+    nx, ny = (ca * gx - sa * gy) * rim, (sa * gx + ca * gy) * rim
+    n = np.stack([nx, ny, -np.sqrt(np.clip(1 - rim ** 2, 0.05, 1))], -1)
+    return alpha, n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def _lit(n, albedo, light, specular=0.05, shininess=12.0):
+    """raster.shade's light model on image-plane normals (the view along +z)."""
+    l = np.asarray(light.direction, np.float32)
+    l = l / np.linalg.norm(l)
+    diffuse = np.clip((n @ l + 0.15) / 1.15, 0, None)
+    sky = 0.75 - 0.25 * n[..., 1]
+    h = l + np.array([0, 0, -1], np.float32)
+    spec = np.clip(n @ (h / np.linalg.norm(h)), 0, 1) ** shininess * specular
+    occl = 0.55 + 0.45 * -n[..., 2]        # creases where round parts meet stay dark
+    col = albedo * (light.ambient * sky[..., None] + light.color * diffuse[..., None]) * occl[..., None]
+    return col + spec[..., None] * light.color
+
+
+def _hand_pieces(pose, target, toward, size, rng):
+    """The capsules of a hand whose fingers point along ``toward`` with their tips (or knuckles) at
+    ``target``: [(a, b, radius, flatness)], back to front. Sizes from adult hands against a face
+    ~140 mm wide: fingers ~16 mm thick and ~75 mm long, a palm ~85 mm wide."""
+    side = np.array([-toward[1], toward[0]])
+    fr = size * rng.uniform(0.055, 0.07)                 # finger radius
+    fl = size * rng.uniform(0.45, 0.6)                   # finger length
+    pw = fr * 4.2                                        # palm width
+    arm = lambda wrist: (wrist, wrist - toward * size * 2.5, size * rng.uniform(0.17, 0.22), 0.8)
+    pieces = []
+    if pose in ("open", "fingers"):
+        knuckles = target - toward * fl
+        wrist = knuckles - toward * size * 0.55
+        spread = np.radians(rng.uniform(0, 9))
+        # "fingers": one to three stretched out to the target, the others curled into the palm.
+        out = range(4) if pose == "open" else rng.choice(4, int(rng.integers(1, 4)), replace=False)
+        pieces += [arm(wrist), (wrist, knuckles - toward * fr, pw / 2, 0.6)]
+        for i in range(4):
+            ang = (i - 1.5) * spread
+            d = toward * np.cos(ang) + side * np.sin(ang)
+            base = knuckles + side * (i - 1.5) * 2 * fr * 0.98
+            length = fl * (0.8, 1.0, 0.95, 0.78)[i] * rng.uniform(0.9, 1.05) if i in out else fr * 0.8
+            pieces.append((base, base + d * length, fr if i in out else fr * 1.05, 1.0))
+        if rng.random() < 0.6:                           # the thumb, out to one side
+            s = rng.choice([-1, 1])
+            root = wrist + toward * size * 0.2 + side * s * pw * 0.45
+            d = toward * 0.6 + side * s * 0.8
+            pieces.append((root, root + d / np.linalg.norm(d) * fl * 0.75, fr * 1.1, 1.0))
+    else:                                                # a fist: knuckles in a row at the target
+        back = target - toward * fr * 2.2
+        pieces += [arm(back - toward * size * 0.3), (back - toward * size * 0.25, back, pw / 2 * 1.05, 0.6)]
+        for i in range(4):
+            c = target - toward * fr * (0.6 + 0.3 * abs(i - 1.5)) + side * (i - 1.5) * 2 * fr * 0.95
+            pieces.append((c - side * fr * 0.1, c + side * fr * 0.1, fr * 1.05, 1.0))
+        s = rng.choice([-1, 1])
+        tip = target + side * s * fr * 1.5 - toward * fr * 1.2
+        pieces.append((tip - toward * fl * 0.5 + side * s * fr * 2, tip, fr * 1.15, 1.0))   # thumb
+    return pieces
+
+
+def draw_hand(img, pts, skin, rng, light, pose: str | None = None):
+    """A hand at the face, lit like the face: an open hand or a few fingers over it, a fist at the
+    chin, or a hand holding a microphone at the mouth or a phone at the cheek (one of HAND_POSES,
+    drawn at random by default). Returns the image and the hand's coverage (0..1, with what it holds)."""
     out = img.copy()
     h, w = img.shape[:2]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     size = float(max(hi - lo))
-    target = pts[rng.integers(len(pts))]
-    ang = rng.uniform(0, 2 * np.pi)
-    direction = np.array([np.cos(ang), np.sin(ang)])
-    palm_c = target + direction * size * rng.uniform(0.35, 0.7)
-    mask = np.zeros((h, w), np.float32)
-    pr = size * rng.uniform(0.22, 0.32)
-    cv2.ellipse(mask, _pt(palm_c), (int(pr * 4), int(pr * 1.15 * 4)), float(np.degrees(ang)), 0, 360, 1.0, -1, cv2.LINE_AA, shift=2)
-    perp = np.array([-direction[1], direction[0]])
-    n_f = int(rng.integers(2, 6))
-    for i in range(n_f):
-        off = (i - (n_f - 1) / 2) * pr * 0.5
-        base = palm_c + perp * off - direction * pr * 0.6
-        tip = base - direction * size * rng.uniform(0.3, 0.55) + perp * rng.normal(0, 0.05) * size
-        cv2.line(mask, _pt(base), _pt(tip), 1.0, max(2, int(pr * 0.55)), cv2.LINE_AA, shift=2)
-    # Rounded shading: brighter along each finger's and the palm's middle (distance to the edge),
-    # lit from the scene's light side, with a little skin texture.
-    inside = (mask > 0.5).astype(np.uint8)
-    dist = cv2.distanceTransform(inside, cv2.DIST_L2, 3)
-    depth = np.clip(dist / max(1.0, pr * 0.35), 0, 1)
-    round_ = np.sqrt(1 - (1 - depth) ** 2)
-    lx, ly = float(light.direction[0]), float(light.direction[1])
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    side = ((xx - palm_c[0]) * lx + (yy - palm_c[1]) * ly) / max(size, 1.0)
-    tone = (0.7 + 0.5 * round_ + 0.25 * np.clip(side, -1, 1)) * rng.uniform(0.85, 1.15)
-    grain = cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 0.8) * 0.04
-    col = np.asarray(skin, np.float32) * rng.uniform(0.9, 1.08, 3).astype(np.float32) * (tone + grain)[..., None]
-    shadow = cv2.GaussianBlur(mask, (0, 0), max(1.0, size * 0.05))
-    off = int(size * 0.05)
-    out *= (1 - 0.4 * np.roll(shadow, (off, off), axis=(0, 1)))[..., None]
-    return out * (1 - mask[..., None]) + col * mask[..., None]
+    pose = str(rng.choice(HAND_POSES, p=HAND_POSE_P)) if pose is None else pose
+    # Arms come from below or the side far more often than from above.
+    ang = np.radians(rng.uniform(-80, 80) + 90 if rng.random() < 0.8 else rng.uniform(0, 360))
+    from_ = np.array([np.cos(ang), np.sin(ang)])         # image direction from the face to the wrist
+    toward = -from_
+    albedo = np.asarray(skin, np.float32) * rng.uniform(0.95, 1.2) * np.array([0.94, 0.97, 1.04], np.float32)
+    layers = []                                          # (alpha, colour), back to front
+    if pose == "microphone":                             # held at the mouth, the grip below it
+        head = pts[rng.integers(48, 68)] + from_ * size * rng.uniform(0.1, 0.3)
+        rad = size * rng.uniform(0.12, 0.18)
+        handle_r = rad * rng.uniform(0.35, 0.5)
+        metal = np.float32(rng.uniform(0.05, 0.45)) * rng.uniform(0.9, 1.1, 3).astype(np.float32)
+        a, n = _capsule(xx, yy, head, head + from_ * size * 3, handle_r)
+        layers.append((a, _lit(n, metal * rng.uniform(0.3, 1.0), light, 0.4, 30)))
+        grip = head + from_ * rad * rng.uniform(2.0, 3.5)
+        pieces = _hand_pieces("fist", grip, toward, size, rng) if rng.random() < 0.75 else []
+        a, n = _capsule(xx, yy, head, head, rad)
+        period = max(1.5, rad / 4)                         # the grille's mesh
+        mesh = 0.6 + 0.4 * np.abs(np.sin(np.pi * xx / period) * np.sin(np.pi * yy / period))
+        ball = (a, _lit(n, metal * mesh[..., None], light, 0.6, 20))
+    elif pose == "phone":                                # at the cheek or ear, fingers over its back
+        j = int(rng.choice([rng.integers(0, 5), rng.integers(12, 17)]))
+        centre = pts[j] + (pts[j] - pts[30]) * rng.uniform(-0.1, 0.2)
+        half = (size * rng.uniform(0.13, 0.17), size * rng.uniform(0.27, 0.34))
+        tilt = ang - np.pi / 2 + rng.uniform(-0.5, 0.5)
+        a, n = _slab(xx, yy, centre, half, tilt, half[0] * 0.25)
+        body = rng.choice([0.05, 0.2, 0.6]) * rng.uniform(0.7, 1.3, 3).astype(np.float32)
+        layers.append((a, _lit(n, body, light, 0.5, 40)))
+        edge = centre + from_ * half[1] * 0.2 + np.array([np.cos(tilt), np.sin(tilt)]) * half[0] * rng.choice([-1, 1])
+        pieces = _hand_pieces("fingers", edge + toward * size * 0.15, toward, size, rng)
+    else:
+        # An open hand's fingertips, a few fingers' tips or a fist's knuckles at a landmark: under
+        # the chin and over the mouth and cheeks most often.
+        lo_, hi_ = HAND_REGIONS[rng.choice(len(HAND_REGIONS), p=HAND_REGION_P)]
+        pieces = _hand_pieces(pose, pts[rng.integers(lo_, hi_)] + rng.normal(0, 0.05, 2) * size, toward, size, rng)
+    grain = 1 + cv2.GaussianBlur(rng.standard_normal((h, w)).astype(np.float32), (0, 0), 0.8) * 0.04
+    for a_, b_, r, flat in pieces:
+        a, n = _capsule(xx, yy, a_, b_, r, flat)
+        layers.append((a, _lit(n, albedo * grain[..., None], light)))
+    if pose == "microphone":
+        layers.append(ball)
+    # A soft shadow on the face, cast away from the light.
+    cover = np.max([a for a, _ in layers], axis=0)
+    shadow = cv2.GaussianBlur(cover, (0, 0), max(1.0, size * 0.05))
+    l = np.asarray(light.direction, np.float64)
+    off = -l[:2] / max(np.linalg.norm(l), 1e-6) * size * 0.08
+    shadow = cv2.warpAffine(shadow, np.float32([[1, 0, off[0]], [0, 1, off[1]]]), (w, h))
+    out = out * (1 - 0.45 * shadow)[..., None]
+    for a, col in layers:
+        out = out * (1 - a[..., None]) + col * a[..., None]
+    return out, cover
 
 
 def draw_bars(img, pts, n, rng):

@@ -138,7 +138,8 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     return pts
 
 
-def _light(lg: Lighting) -> Light:
+def light_of(lg: Lighting) -> Light:
+    """The scene's key and ambient light (raster.Light) from its Lighting parameters."""
     az, el = np.radians(lg.azimuth), np.radians(lg.elevation)
     direction = np.array([np.sin(az) * np.cos(el), -np.sin(el), -np.cos(az) * np.cos(el)])
     warm = np.array([1 - 0.25 * lg.warmth, 1.0, 1 + 0.2 * lg.warmth]) if lg.warmth >= 0 else \
@@ -199,7 +200,7 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     if params.scene.body:
         parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
                               cam.project, (width, height), rng)
-    light = _light(params.lighting)
+    light = light_of(params.lighting)
     fg, cov = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
 
@@ -219,7 +220,7 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     if sc.glasses:
         img = occluders.draw_glasses(img, head, e, cam, sc, light)
     if sc.hand:
-        img = occluders.draw_hand(img, pts, look.skin, rng, light)
+        img, _ = occluders.draw_hand(img, pts, look.skin, rng, light)
     if sc.bars:
         img = occluders.draw_bars(img, pts, sc.bars, rng)
     img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)

@@ -289,6 +289,30 @@ def test_lookalike_changes_only_its_oval():
     assert np.array_equal(a[:8, :8], img[:8, :8])                    # far outside it, nothing changes
 
 
+def test_every_hand_pose_lands_on_the_face_lit_by_the_scene_light():
+    """``draw_hand``: each pose covers part of the face, and the hand is shaded with the scene's own
+    light, so a dimmer light makes a darker hand and it is about as bright as the face beside it (the
+    hand before session 12 kept its brightness whatever the light)."""
+    from facemocap.synth.occluders import HAND_POSES, draw_hand
+    from facemocap.synth.scene import light_of
+    p = FaceParams()
+    face, pts, _ = render(p, 160, 160, face_px=80)
+    face = face.astype(np.float32) / 255.0
+    light = light_of(p.lighting)
+    dim = replace(light, color=light.color * 0.4, ambient=light.ambient * 0.4)
+    (x0, y0), (x1, y1) = pts.min(axis=0).astype(int), pts.max(axis=0).astype(int)
+    skin = face[y0:y1, x0:x1].mean()
+    for pose in HAND_POSES:
+        lit, cover = draw_hand(face, pts, p.look.skin, np.random.default_rng(1), light, pose)
+        dimmed, same = draw_hand(face, pts, p.look.skin, np.random.default_rng(1), dim, pose)
+        assert np.array_equal(cover, same)
+        assert cover[y0:y1, x0:x1].mean() > 0.03, pose             # it is at the face
+        hand = cover > 0.99
+        assert dimmed[hand].mean() < 0.6 * lit[hand].mean(), pose
+        if pose not in ("microphone", "phone"):                     # skin, not what it holds
+            assert 0.6 < lit[hand].mean() / skin < 1.6, pose
+
+
 def _background_beside(img: np.ndarray, pts: np.ndarray, jaw_points) -> list[bool]:
     """For each jaw point, whether the pixel 3 px outside it (away from the midline) is the plain
     background of the image's corner."""

@@ -180,12 +180,15 @@ def test_a_grown_net_starts_as_the_same_function_and_round_trips_through_onnx(tm
         assert back.extra == 2 and torch.allclose(back.eval()(x)[0], want[0], atol=1e-4)
 
 
-def test_the_lookalike_share_changes_only_the_negatives():
-    """``render_dataset --lookalikes``: the same seed gives the same faces whatever the share, so a
-    set without lookalikes is a control for one with them; only negative renders' crops differ."""
+@pytest.mark.parametrize("option", ["lookalike_fraction", "hand_fraction"])
+def test_the_lookalike_and_hand_shares_change_only_the_negatives(option):
+    """``render_dataset --lookalikes`` and ``--hands``: the same seed gives the same faces whatever
+    the share, so a set without them is a control for one with them; only negative renders' crops
+    differ."""
     kinds = {}
     for index in range(40):
-        none, every = (render_dataset.make_samples(3, "train", index, lookalike_fraction=f) for f in (0.0, 1.0))
+        none, every = (render_dataset.make_samples(3, "train", index, **{"lookalike_fraction": 0.0, "hand_fraction": 0.0, option: f})
+                       for f in (0.0, 1.0))
         negative = none[0][2] == 0.0
         kinds.setdefault(negative, (none, every))
         if len(kinds) == 2:
@@ -193,5 +196,5 @@ def test_the_lookalike_share_changes_only_the_negatives():
     (pos_none, pos_every), (neg_none, neg_every) = kinds[False], kinds[True]
     for a, b in zip(pos_none, pos_every):
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and np.array_equal(a[3], b[3], equal_nan=True)
-    assert not np.array_equal(neg_none[0][0], neg_every[0][0])     # the first crop is on the lookalike
+    assert not np.array_equal(neg_none[0][0], neg_every[0][0])     # the first crop is on the lookalike or hand
     assert all(s[2] == 0.0 for s in neg_none + neg_every)

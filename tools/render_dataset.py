@@ -43,6 +43,8 @@ NEG_FACE_PX = (26, 44)   # negatives: a smaller face, placed off-centre to leave
 LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a face-sized non-face (v0.9.0's
                          # recipe; v0.10.0 is trained with --lookalikes 0: they cost real faces confidence)
 LOOKALIKE_PX = (36, 62)  # its size, as a face's tight box (synth.occluders.draw_lookalike)
+HAND_FRACTION = 0.3      # share of negative renders (without a lookalike) whose first crop is on a hand
+                         # alone: v0.11.0 was 0.988 sure of a hand holding a phone (AFW, session 12)
 SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
@@ -111,10 +113,12 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
 
 
 def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE,
-                 lookalike_fraction: float = LOOKALIKE_FRACTION):
+                 lookalike_fraction: float = LOOKALIKE_FRACTION, hand_fraction: float = HAND_FRACTION):
     """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index) and the
-    share of negatives cut on a lookalike (the same faces whatever that share is)."""
+    shares of negatives cut on a lookalike or a hand (the same faces whatever those shares are)."""
     from facemocap.synth import render, sample_face
+    from facemocap.synth.occluders import draw_hand, draw_lookalike
+    from facemocap.synth.scene import light_of
 
     rng = np.random.default_rng([seed, SPLITS[split], index])
     negative = rng.random() < NEGATIVE_FRACTION
@@ -129,20 +133,33 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
     img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
     pts = np.asarray(pts, np.float32)
-    lookalike = None
+    decoy = None
     if negative and rng.random() < lookalike_fraction:
         # On the side of the canvas away from the face, which sits near a corner.
-        from facemocap.synth.occluders import draw_lookalike
         px = float(rng.uniform(*LOOKALIKE_PX))
         at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
         img = draw_lookalike(img, at, px, params.look.skin, rng)
-        lookalike = (at, px)
+        decoy = (at, px)
+    elif negative and rng.random() < hand_fraction:
+        # A hand alone there: drawn as if at a face of that size (the face's own layout moved there),
+        # in the face's skin and light; the crop centred on the hand.
+        px = float(rng.uniform(*LOOKALIKE_PX))
+        at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
+        box_c, box_side = face_box(pts)
+        there = (pts - box_c) * (px / box_side) + at
+        img, cover = draw_hand(img.astype(np.float32) / 255.0, there, params.look.skin, rng, light_of(params.lighting))
+        img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        yy, xx = np.mgrid[0:CANVAS, 0:CANVAS]
+        ys, xs = np.nonzero((cover > 0.5) & (np.hypot(xx - at[0], yy - at[1]) < px))   # the hand, not its arm
+        if len(xs):
+            at = np.clip([xs.mean(), ys.mean()], px / 2, CANVAS - px / 2)
+        decoy = (at, px)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
     for n, kind in enumerate(kinds):
         c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
-        if lookalike is not None and n == 0:   # the crop a detector or the search would make on it
-            at, px = lookalike
+        if decoy is not None and n == 0:   # the crop a detector or the search would make on it
+            at, px = decoy
             c, side = at + rng.normal(0, 0.05 * px, 2), crop_scale * px * np.exp(rng.normal(0, 0.1))
             box_c, box_side = face_box(pts)             # shift and scale against the face, as placement's
             shift, scale = float(np.linalg.norm(c - box_c) / box_side), side / (crop_scale * box_side)
@@ -288,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crop-scale", type=float, help=f"crop / box side (default {CROP_SCALE}, eyes {EYE_SCALE})")
     ap.add_argument("--lookalikes", type=float, default=LOOKALIKE_FRACTION,
                     help=f"face task: share of negative renders cut on a lookalike (default {LOOKALIKE_FRACTION})")
+    ap.add_argument("--hands", type=float, default=HAND_FRACTION,
+                    help=f"face task: share of the other negative renders cut on a hand alone (default {HAND_FRACTION})")
     args = ap.parse_args(argv)
     eyes = args.task == "eyes"
     args.size = args.size or (EYE_SIZE if eyes else INPUT_SIZE)
@@ -298,20 +317,20 @@ def main(argv: list[str] | None = None) -> int:
             "count": args.count, "val_count": args.val_count, "task": args.task,
             "info_keys": list(EYE_INFO_KEYS if eyes else INFO_KEYS),
             "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
-            "lookalike_fraction": 0.0 if eyes else args.lookalikes,
+            "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
             "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
-        before = {"lookalike_fraction": 0.0}     # sets rendered before the option had no lookalikes
-        for key in ("input_size", "crop_scale", "seed", "shard", "lookalike_fraction"):
+        before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0}   # sets rendered before these options had neither
+        for key in ("input_size", "crop_scale", "seed", "shard", "lookalike_fraction", "hand_fraction"):
             if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
-        options = {} if eyes else {"lookalike_fraction": args.lookalikes}
+        options = {} if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands}
         render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0
