@@ -134,25 +134,25 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
     pts = np.asarray(pts, np.float32)
     decoy = None
-    if negative and rng.random() < lookalike_fraction:
+    what = None if not negative else "lookalike" if rng.random() < lookalike_fraction else \
+        "hand" if rng.random() < hand_fraction else None
+    if what:
         # On the side of the canvas away from the face, which sits near a corner.
         px = float(rng.uniform(*LOOKALIKE_PX))
         at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
-        img = draw_lookalike(img, at, px, params.look.skin, rng)
-        decoy = (at, px)
-    elif negative and rng.random() < hand_fraction:
-        # A hand alone there: drawn as if at a face of that size (the face's own layout moved there),
-        # in the face's skin and light; the crop centred on the hand.
-        px = float(rng.uniform(*LOOKALIKE_PX))
-        at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
-        box_c, box_side = face_box(pts)
-        there = (pts - box_c) * (px / box_side) + at
-        img, cover = draw_hand(img.astype(np.float32) / 255.0, there, params.look.skin, rng, light_of(params.lighting))
-        img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
-        yy, xx = np.mgrid[0:CANVAS, 0:CANVAS]
-        ys, xs = np.nonzero((cover > 0.5) & (np.hypot(xx - at[0], yy - at[1]) < px))   # the hand, not its arm
-        if len(xs):
-            at = np.clip([xs.mean(), ys.mean()], px / 2, CANVAS - px / 2)
+        if what == "lookalike":
+            img = draw_lookalike(img, at, px, params.look.skin, rng)
+        else:
+            # A hand alone: drawn as if at a face of that size there (the face's own layout moved),
+            # in the face's skin and light; the crop centred on the hand, not its arm.
+            box_c, box_side = face_box(pts)
+            there = (pts - box_c) * (px / box_side) + at
+            img, cover = draw_hand(img.astype(np.float32) / 255.0, there, params.look.skin, rng, light_of(params.lighting))
+            img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            yy, xx = np.mgrid[0:CANVAS, 0:CANVAS]
+            ys, xs = np.nonzero((cover > 0.5) & (np.hypot(xx - at[0], yy - at[1]) < px))
+            if len(xs):
+                at = np.clip([xs.mean(), ys.mean()], px / 2, CANVAS - px / 2)
         decoy = (at, px)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
