@@ -6,6 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .raster import light_terms
+
 
 def _pt(p):
     return tuple(int(round(v * 4)) for v in p)      # 2 fractional bits for cv2's shift=2
@@ -94,13 +96,10 @@ def _slab(xx, yy, c, half, angle, corner):
 
 
 def _lit(n, albedo, light, specular=0.05, shininess=12.0):
-    """raster.shade's light model on image-plane normals (the view along +z)."""
+    """raster.shade's light model (raster.light_terms) on image-plane normals, seen along +z."""
     l = np.asarray(light.direction, np.float32)
-    l = l / np.linalg.norm(l)
-    diffuse = np.clip((n @ l + 0.15) / 1.15, 0, None)
-    sky = 0.75 - 0.25 * n[..., 1]
-    h = l + np.array([0, 0, -1], np.float32)
-    spec = np.clip(n @ (h / np.linalg.norm(h)), 0, 1) ** shininess * specular
+    diffuse, sky, ndh = light_terms(n, l / np.linalg.norm(l), np.array([0, 0, -1], np.float32))
+    spec = ndh ** shininess * specular
     occl = 0.55 + 0.45 * -n[..., 2]        # creases where round parts meet stay dark
     col = albedo * (light.ambient * sky[..., None] + light.color * diffuse[..., None]) * occl[..., None]
     return col + spec[..., None] * light.color

@@ -159,6 +159,18 @@ def shadow_factor(points_cam: np.ndarray, light_dir: np.ndarray, owner_points: n
     return lit / len(taps)
 
 
+def light_terms(n: np.ndarray, l: np.ndarray, view: np.ndarray):
+    """The light model's terms at surface points (``n``, ``view``: (..., 3) unit vectors in camera
+    coordinates, ``view`` toward the camera; ``l``: unit vector toward the light): the diffuse share,
+    slightly wrapped because skin scatters light; the sky's share (more from above); and n . h, the
+    specular's base. ``shade`` lights the head with them and ``occluders`` the hands."""
+    diffuse = np.clip((n @ l + 0.15) / 1.15, 0.0, None)
+    sky = 0.75 - 0.25 * n[..., 1]
+    h = l + view
+    h = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    return diffuse, sky, np.clip(np.sum(n * h, axis=-1), 0, 1)
+
+
 def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height: int,
           inside: list[Samples] | None = None, window: np.ndarray | None = None):
     """Render the parts: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W)).
@@ -204,16 +216,12 @@ def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height
     view = -p / np.linalg.norm(p, axis=1, keepdims=True)
     n = np.where((np.sum(n * view, axis=1) < 0)[:, None], -n, n)    # seen from inside: flip
     l = (light.direction / np.linalg.norm(light.direction)).astype(np.float32)
-    ndl = n @ l
-    diffuse = np.clip((ndl + 0.15) / 1.15, 0.0, None)              # slight wrap: skin scatters light
+    diffuse, sky, ndh = light_terms(n, l, view)
     if light.shadow > 0:
         lit = shadow_factor(pc, l, p, res=1.5 / camera.scale * float(np.median(p[:, 2])),   # ~1.5 px
                             softness=light.shadow_softness)
         diffuse *= 1.0 - light.shadow * (1.0 - lit)
-    sky = 0.75 - 0.25 * n[:, 1]
-    h = l + view
-    h /= np.linalg.norm(h, axis=1, keepdims=True)
-    spec = np.clip(np.sum(n * h, axis=1), 0, 1) ** light.shininess * light.specular * gloss
+    spec = ndh ** light.shininess * light.specular * gloss
     if light.shadow > 0:
         spec *= lit
     col = albedo * (light.ambient[None].astype(np.float32) * sky[:, None] + light.color[None].astype(np.float32) * diffuse[:, None])
