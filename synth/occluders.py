@@ -160,7 +160,7 @@ def draw_hand(img, pts, skin, rng, light, pose: str | None = None):
     from_ = np.array([np.cos(ang), np.sin(ang)])         # image direction from the face to the wrist
     toward = -from_
     albedo = np.asarray(skin, np.float32) * rng.uniform(0.95, 1.2) * np.array([0.94, 0.97, 1.04], np.float32)
-    layers = []                                          # (alpha, colour), back to front
+    layers, front = [], []                               # (alpha, colour), back to front; front: over the hand
     if pose == "microphone":                             # held at the mouth, the grip below it
         head = pts[rng.integers(48, 68)] + from_ * size * rng.uniform(0.1, 0.3)
         rad = size * rng.uniform(0.12, 0.18)
@@ -173,7 +173,7 @@ def draw_hand(img, pts, skin, rng, light, pose: str | None = None):
         a, n = _capsule(xx, yy, head, head, rad)
         period = max(1.5, rad / 4)                         # the grille's mesh
         mesh = 0.6 + 0.4 * np.abs(np.sin(np.pi * xx / period) * np.sin(np.pi * yy / period))
-        ball = (a, _lit(n, metal * mesh[..., None], light, 0.6, 20))
+        front.append((a, _lit(n, metal * mesh[..., None], light, 0.6, 20)))
     elif pose == "phone":                                # at the cheek or ear, fingers over its back
         j = int(rng.choice([rng.integers(0, 5), rng.integers(12, 17)]))
         centre = pts[j] + (pts[j] - pts[30]) * rng.uniform(-0.1, 0.2)
@@ -193,8 +193,7 @@ def draw_hand(img, pts, skin, rng, light, pose: str | None = None):
     for a_, b_, r, flat in pieces:
         a, n = _capsule(xx, yy, a_, b_, r, flat)
         layers.append((a, _lit(n, albedo * grain[..., None], light)))
-    if pose == "microphone":
-        layers.append(ball)
+    layers += front
     # A soft shadow on the face, cast away from the light.
     cover = np.max([a for a, _ in layers], axis=0)
     shadow = cv2.GaussianBlur(cover, (0, 0), max(1.0, size * 0.05))
