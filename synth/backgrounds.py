@@ -1,6 +1,9 @@
-"""Procedural backgrounds (float32 BGR 0..1): plain, gradients, clutter, fractal noise, stripes."""
+"""Backgrounds (float32 BGR 0..1): procedural ones (plain, gradients, clutter, fractal noise, stripes)
+and views of real face-free photos (``photo``, from a folder that ``tools/textures.py`` fills)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -92,3 +95,65 @@ def make(kind: str, w: int, h: int, rng: np.random.Generator) -> np.ndarray:
     if kind not in KINDS:
         raise ValueError(f"unknown background kind {kind!r}; one of {sorted(KINDS) + ['mixed']}")
     return np.ascontiguousarray(KINDS[kind](w, h, rng), np.float32)
+
+
+# --- real photos ---------------------------------------------------------------------------------
+
+PHOTO_SUFFIXES = (".png", ".jpg", ".jpeg")
+PHOTO_MIN_WINDOW = 0.12    # the view's side, as a share of the photo's short side: from a close-up of
+                           # one leaf or brick up to the whole photo
+
+
+def load_photos(folder: str | Path) -> tuple[tuple[np.ndarray, ...], ...]:
+    """Every photo in ``folder`` (sorted by name, so a seed picks the same one on every machine) as a
+    pyramid of float32 BGR 0..1 images, each half the size of the one before, down to 64 px: ``photo``
+    samples the level nearest its scale, so a large window shrunk into a small background is not aliased."""
+    paths = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
+    if not paths:
+        raise FileNotFoundError(f"no photos ({', '.join(PHOTO_SUFFIXES)}) in {folder} (see tools/textures.py)")
+    photos = []
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"cannot read the photo {p}")
+        levels = [img.astype(np.float32) / 255.0]
+        while min(levels[-1].shape[:2]) >= 128:
+            levels.append(cv2.pyrDown(levels[-1]))
+        photos.append(tuple(levels))
+    return tuple(photos)
+
+
+def view(levels, w: int, h: int, window: float, center: tuple[float, float], angle: float = 0.0,
+         mirror: bool = False) -> np.ndarray:
+    """A w x h view of a photo (its pyramid ``levels``): the square ``window`` (side in photo pixels)
+    around ``center`` (photo pixels), turned by ``angle`` degrees and mirrored, read from the finest
+    level that needs no shrinking (so fine texture is averaged, not aliased); mirrored at the edges."""
+    scale = max(w, h) / window                               # output pixels per photo pixel
+    level = int(np.clip(np.ceil(-np.log2(scale) - 1e-9), 0, len(levels) - 1))
+    src, scale = levels[level], scale * 2 ** level
+    a = np.deg2rad(angle)
+    rot = scale * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) @ np.diag([-1.0 if mirror else 1.0, 1.0])
+    c = np.asarray(center, np.float64) / 2 ** level
+    m = np.hstack([rot, (np.array([w / 2, h / 2]) - rot @ c)[:, None]])
+    return cv2.warpAffine(src, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+
+
+def photo(w: int, h: int, rng: np.random.Generator, photos) -> np.ndarray:
+    """A random view of one of ``photos`` (``load_photos``): a square window of PHOTO_MIN_WINDOW to 1x
+    the photo's short side (log-uniform), turned by a quarter turn or any angle, mirrored or not,
+    re-coloured (gray photos tinted), sometimes out of focus like a background behind a face."""
+    levels = photos[int(rng.integers(len(photos)))]
+    ph, pw = levels[0].shape[:2]
+    window = min(ph, pw) * float(np.exp(rng.uniform(np.log(PHOTO_MIN_WINDOW), 0.0)))
+    center = (rng.uniform(window / 2, pw - window / 2 + 1e-6), rng.uniform(window / 2, ph - window / 2 + 1e-6))
+    angle = float(rng.uniform(0, 360)) if rng.random() < 0.3 else 90.0 * int(rng.integers(4))
+    img = view(levels, w, h, window, center, angle, mirror=bool(rng.random() < 0.5))
+    tint, gain = 0.4 + 0.8 * _color(rng), np.exp(rng.normal(0, 0.1, 3)).astype(np.float32)
+    if np.ptp(img, axis=2).max() < 1e-3:                    # a gray photo: give it a colour
+        img = img * tint
+    mean = img.mean(axis=(0, 1))
+    img = (img - mean) * float(np.exp(rng.normal(0, 0.3))) + mean * gain
+    img = np.clip(img, 0, 1) ** float(np.exp(rng.normal(0, 0.25)))
+    if rng.random() < 0.35:
+        img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(0.5, 2.5)))
+    return np.ascontiguousarray(img, np.float32)

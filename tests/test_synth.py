@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -359,3 +360,27 @@ def test_a_beard_with_volume_hides_the_jaw_line_and_leaves_the_labels_on_it():
     looks = [sample_face(rng).look for _ in range(400)]
     share = np.mean([lk.beard_volume > 0 for lk in looks])
     assert 0.05 < share < 0.2 and all(lk.facial_hair in ("beard", "goatee") for lk in looks if lk.beard_volume)
+
+
+
+def test_photo_backgrounds_are_seeded_views_without_aliasing(tmp_path):
+    """``backgrounds.photo``: a seed gives the same view, another seed another; gray photos are
+    tinted. ``backgrounds.view``: a 1-px checkerboard shrunk 8x into a background comes out as its
+    mean gray (read from a coarser pyramid level), not as moire; seen 1:1 it keeps its contrast."""
+    from facemocap.synth import backgrounds
+
+    cv2.imwrite(str(tmp_path / "checker.png"), (np.indices((512, 512)).sum(0) % 2 * 255).astype(np.uint8))
+    photos = backgrounds.load_photos(tmp_path)
+    assert len(photos) == 1 and [lv.shape[0] for lv in photos[0]] == [512, 256, 128, 64]
+    views = [backgrounds.photo(96, 64, np.random.default_rng(s), photos) for s in (1, 1, 2)]
+    assert views[0].shape == (64, 96, 3) and views[0].dtype == np.float32
+    assert np.array_equal(views[0], views[1]) and not np.array_equal(views[0], views[2])
+    assert all(0.0 <= v.min() and v.max() <= 1.0 for v in views)
+    tinted = [np.ptp(backgrounds.photo(64, 64, np.random.default_rng(s), photos), axis=2).mean() for s in range(20)]
+    assert np.mean(tinted) > 0.02
+    shrunk = backgrounds.view(photos[0], 64, 64, window=512, center=(256, 256), angle=30)
+    sharp = backgrounds.view(photos[0], 64, 64, window=64, center=(256, 256))
+    assert shrunk.std() < 0.05 < 0.4 < sharp.std()
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no photos"):
+        backgrounds.load_photos(tmp_path / "empty")

@@ -198,3 +198,41 @@ def test_the_lookalike_and_hand_shares_change_only_the_negatives(option):
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and np.array_equal(a[3], b[3], equal_nan=True)
     assert not np.array_equal(neg_none[0][0], neg_every[0][0])     # the first crop is on the lookalike or hand
     assert all(s[2] == 0.0 for s in neg_none + neg_every)
+
+
+def _photos(folder):
+    """Two small face-free 'photos' for the renderer's photo backgrounds: a colour gradient and a gray texture."""
+    import cv2
+    folder.mkdir()
+    yy, xx = np.mgrid[0:160, 0:200]
+    cv2.imwrite(str(folder / "a.png"), np.stack([xx, yy, 255 - xx], -1).astype(np.uint8))
+    cv2.imwrite(str(folder / "b.jpg"), np.random.default_rng(0).integers(0, 255, (150, 150), dtype=np.uint8))
+    return folder
+
+
+def test_photo_backgrounds_keep_the_faces_and_are_recorded(tmp_path):
+    """``render_dataset --photos``: a share of renders on a photo view, drawn from its own stream, so
+    the faces (pose, expression, labels' crop facts aside) are those of the set without photos; a
+    share of 0 is that set bit for bit; the dataset records the photos' digest and share, and a
+    resumed set refuses another share."""
+    photos = str(_photos(tmp_path / "photos"))
+    changed = 0
+    for index in range(12):
+        plain = render_dataset.make_samples(3, "train", index)
+        shot = render_dataset.make_samples(3, "train", index, photos=photos, photo_fraction=1.0)
+        zero = render_dataset.make_samples(3, "train", index, photos=photos, photo_fraction=0.0)
+        assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) for a, b in zip(plain, zero))
+        face = [render_dataset.INFO_KEYS.index(k) for k in ("yaw", "pitch", "roll", "jaw_open", "smile")]
+        assert all(np.array_equal(a[3][face], b[3][face]) and a[2] == b[2] for a, b in zip(plain, shot))
+        changed += not np.array_equal(plain[0][0], shot[0][0])
+    assert changed == 12
+
+    data = tmp_path / "data"
+    cli = ["--out", str(data), "--count", "2", "--val-count", "2", "--workers", "1", "--photos", photos]
+    render_dataset.main(cli)
+    meta = json.loads((data / "dataset.json").read_text())
+    assert meta["photo_fraction"] == render_dataset.PHOTO_FRACTION and len(meta["photos"]) == 64
+    with pytest.raises(SystemExit, match="photo_fraction"):
+        render_dataset.main(cli + ["--photo-share", "0.9"])
+    with pytest.raises(SystemExit, match="no photos"):
+        render_dataset.main(["--out", str(tmp_path / "other"), "--photos", str(tmp_path)])

@@ -45,6 +45,8 @@ LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a fa
 LOOKALIKE_PX = (36, 62)  # its size, as a face's tight box (synth.occluders.draw_lookalike)
 HAND_FRACTION = 0.3      # share of negative renders (without a lookalike) whose first crop is on a hand
                          # alone: v0.11.0 was 0.988 sure of a hand holding a phone (AFW, session 12)
+PHOTO_FRACTION = 0.5     # share of renders (with --photos) on a view of a real face-free photo instead of a
+                         # procedural background: v0.12.0 was sure of foliage and fabric on AFW (session 13)
 SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
@@ -112,11 +114,26 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
     return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
 
 
+_PHOTOS: dict[str, tuple] = {}   # a worker loads the photos once
+
+
+def photos_in(folder: str):
+    from facemocap.synth.backgrounds import load_photos
+
+    if folder not in _PHOTOS:
+        _PHOTOS[folder] = load_photos(folder)
+    return _PHOTOS[folder]
+
+
 def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE,
-                 lookalike_fraction: float = LOOKALIKE_FRACTION, hand_fraction: float = HAND_FRACTION):
-    """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index) and the
-    shares of negatives cut on a lookalike or a hand (the same faces whatever those shares are)."""
+                 lookalike_fraction: float = LOOKALIKE_FRACTION, hand_fraction: float = HAND_FRACTION,
+                 photos: str | None = None, photo_fraction: float = PHOTO_FRACTION):
+    """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index), the shares
+    of negatives cut on a lookalike or a hand (the same faces whatever those shares are) and the
+    photos folder with its share (the same faces too; their crops move, since the backdrop's draws
+    no longer come from the render's stream)."""
     from facemocap.synth import render, sample_face
+    from facemocap.synth.backgrounds import photo
     from facemocap.synth.occluders import draw_hand, draw_lookalike
     from facemocap.synth.scene import light_of
 
@@ -131,7 +148,13 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         face_px = int(rng.integers(*FACE_PX))
         center = tuple(CANVAS / 2 + rng.normal(0, 4, 2))
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
-    img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng)
+    backdrop = None
+    if photos:   # its own stream: which render gets a photo, and the view, leave the face's draws alone
+        prng = np.random.default_rng([seed, SPLITS[split], index, 1])
+        if prng.random() < photo_fraction:
+            backdrop = np.clip(photo(CANVAS, CANVAS, prng, photos_in(photos)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng,
+                            background=backdrop)
     pts = np.asarray(pts, np.float32)
     decoy = None
     what = None if not negative else "lookalike" if rng.random() < lookalike_fraction else \
@@ -307,30 +330,46 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"face task: share of negative renders cut on a lookalike (default {LOOKALIKE_FRACTION})")
     ap.add_argument("--hands", type=float, default=HAND_FRACTION,
                     help=f"face task: share of the other negative renders cut on a hand alone (default {HAND_FRACTION})")
+    ap.add_argument("--photos", type=Path,
+                    help="face task: a folder of face-free photos (python -m facemocap.tools.textures) for backgrounds")
+    ap.add_argument("--photo-share", type=float, default=PHOTO_FRACTION,
+                    help=f"face task, with --photos: share of renders on a photo (default {PHOTO_FRACTION})")
     args = ap.parse_args(argv)
     eyes = args.task == "eyes"
     args.size = args.size or (EYE_SIZE if eyes else INPUT_SIZE)
     args.crop_scale = args.crop_scale or (EYE_SCALE if eyes else CROP_SCALE)
 
+    photos = None if eyes or args.photos is None else str(args.photos)
+    if photos:
+        from facemocap.synth.backgrounds import PHOTO_SUFFIXES
+        try:
+            photos_in(photos)                                       # fail here, not in every worker
+        except (OSError, ValueError) as e:
+            raise SystemExit(f"--photos: {e}")
+        shots = sorted(p for p in args.photos.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
+        photos_digest = hashlib.sha256("".join(f"{p.name}:{file_sha256(p)}\n" for p in shots).encode()).hexdigest()
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"input_size": args.size, "crop_scale": args.crop_scale, "seed": args.seed, "shard": SHARD,
             "count": args.count, "val_count": args.val_count, "task": args.task,
             "info_keys": list(EYE_INFO_KEYS if eyes else INFO_KEYS),
             "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
             "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
+            "photo_fraction": args.photo_share if photos else 0.0, "photos": photos_digest if photos else None,
             "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
-        before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0}   # sets rendered before these options had neither
-        for key in ("input_size", "crop_scale", "seed", "shard", "lookalike_fraction", "hand_fraction"):
+        # sets rendered before these options had none of them
+        before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0, "photo_fraction": 0.0, "photos": None}
+        for key in ("input_size", "crop_scale", "seed", "shard", *before):
             if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
-        options = {} if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands}
+        options = {} if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands,
+                                   "photos": photos, "photo_fraction": args.photo_share}
         render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0
