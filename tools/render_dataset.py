@@ -25,7 +25,7 @@ import json
 import os
 import sys
 import time
-from multiprocessing import Pool
+from multiprocessing import get_context
 from pathlib import Path
 
 import cv2
@@ -299,7 +299,9 @@ def render_split(out: Path, split: str, count: int, seed: int, workers: int, siz
           f"{len(todo)} to render", file=sys.stderr)
     t0, rendered = time.perf_counter(), 0
     jobs = [(str(out), split, s, seed, size, crop_scale, count, task, options) for s in todo]
-    pool = Pool(workers) if workers > 1 else None
+    # Fresh worker processes ("spawn", the default on Windows and macOS): a forked child of a parent
+    # whose OpenCV threads had run (loading --photos) hangs in its first OpenCV call.
+    pool = get_context("spawn").Pool(workers) if workers > 1 else None
     try:
         for _path, n, _secs in (pool.imap_unordered(render_shard, jobs) if pool else map(render_shard, jobs)):
             done += n
