@@ -1,6 +1,9 @@
 """Contact sheet of random renders with their 68 labels drawn (docs/renders.png).
 
-    python -m facemocap.synth.sheet docs/renders.png [--rows 5 --cols 8 --seed 0]
+    python -m facemocap.synth.sheet docs/renders.png [--rows 5 --cols 8 --seed 0] [--photos data/textures]
+
+With ``--photos`` (a folder from ``tools/textures.py``) half the tiles sit on a view of a real photo,
+as half the training renders do (``tools/render_dataset.py --photos``).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import argparse
 import cv2
 import numpy as np
 
+from .backgrounds import load_photos, photo
 from .scene import render, sample_face
 
 # Colours per region so that a misplaced group stands out.
@@ -26,12 +30,17 @@ def draw_labels(img: np.ndarray, pts: np.ndarray, radius: int = 1) -> np.ndarray
     return out
 
 
-def contact_sheet(rows: int = 5, cols: int = 8, seed: int = 0, size: int = 128, face_px: float = 64) -> np.ndarray:
+def contact_sheet(rows: int = 5, cols: int = 8, seed: int = 0, size: int = 128, face_px: float = 64,
+                  photos=None, photo_share: float = 0.5) -> np.ndarray:
     rng = np.random.default_rng(seed)
     tiles = []
-    for _ in range(rows * cols):
+    for i in range(rows * cols):
         params = sample_face(rng)
-        img, pts, info = render(params, size, size, face_px=face_px * rng.uniform(0.8, 1.1), rng=rng)
+        backdrop = None
+        if photos and (prng := np.random.default_rng([seed, i, 1])).random() < photo_share:
+            backdrop = np.clip(photo(size, size, prng, photos) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        img, pts, info = render(params, size, size, face_px=face_px * rng.uniform(0.8, 1.1), rng=rng,
+                                background=backdrop)
         tile = draw_labels(img, pts)
         cv2.putText(tile, f"y{info['yaw']:+.0f} p{info['pitch']:+.0f}", (3, size - 5), cv2.FONT_HERSHEY_PLAIN,
                     0.8, (255, 255, 255), 1, cv2.LINE_AA)
@@ -46,8 +55,10 @@ def main(argv=None) -> None:
     ap.add_argument("--rows", type=int, default=5)
     ap.add_argument("--cols", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--photos", help="a folder of face-free photos (python -m facemocap.tools.textures)")
     a = ap.parse_args(argv)
-    cv2.imwrite(a.out, contact_sheet(a.rows, a.cols, a.seed))
+    photos = load_photos(a.photos) if a.photos else None
+    cv2.imwrite(a.out, contact_sheet(a.rows, a.cols, a.seed, photos=photos))
 
 
 if __name__ == "__main__":
