@@ -104,15 +104,20 @@ PHOTO_MIN_WINDOW = 0.12    # the view's side, as a share of the photo's short si
                            # one leaf or brick up to the whole photo
 
 
-def load_photos(folder: str | Path) -> tuple[tuple[np.ndarray, ...], ...]:
-    """Every photo in ``folder`` (sorted by name, so a seed picks the same one on every machine) as a
-    pyramid of float32 BGR 0..1 images, each half the size of the one before, down to 64 px: ``photo``
-    samples the level nearest its scale, so a large window shrunk into a small background is not aliased."""
+def photo_files(folder: str | Path) -> list[Path]:
+    """The photos in ``folder``, sorted by name (so a seed picks the same one on every machine)."""
     paths = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
     if not paths:
         raise FileNotFoundError(f"no photos ({', '.join(PHOTO_SUFFIXES)}) in {folder} (see tools/textures.py)")
+    return paths
+
+
+def load_photos(folder: str | Path) -> tuple[tuple[np.ndarray, ...], ...]:
+    """Every photo in ``folder`` (``photo_files``) as a pyramid of float32 BGR 0..1 images, each half
+    the size of the one before, down to 64 px: ``view`` reads the level nearest its scale, so a large
+    window shrunk into a small background is not aliased."""
     photos = []
-    for p in paths:
+    for p in photo_files(folder):
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is None:
             raise ValueError(f"cannot read the photo {p}")

@@ -343,13 +343,13 @@ def main(argv: list[str] | None = None) -> int:
 
     photos = None if eyes or args.photos is None else str(args.photos)
     if photos:
-        from facemocap.synth.backgrounds import PHOTO_SUFFIXES
+        from facemocap.synth.backgrounds import photo_files
         try:
             photos_in(photos)                                       # fail here, not in every worker
         except (OSError, ValueError) as e:
             raise SystemExit(f"--photos: {e}")
-        shots = sorted(p for p in args.photos.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
-        photos_digest = hashlib.sha256("".join(f"{p.name}:{file_sha256(p)}\n" for p in shots).encode()).hexdigest()
+        listing = "".join(f"{p.name}:{file_sha256(p)}\n" for p in photo_files(photos))
+        photos_digest = hashlib.sha256(listing.encode()).hexdigest()
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {"input_size": args.size, "crop_scale": args.crop_scale, "seed": args.seed, "shard": SHARD,
             "count": args.count, "val_count": args.val_count, "task": args.task,
