@@ -114,7 +114,7 @@ def photo_files(folder: str | Path) -> list[Path]:
 
 def load_photos(folder: str | Path) -> tuple[tuple[np.ndarray, ...], ...]:
     """Every photo in ``folder`` (``photo_files``) as a pyramid of float32 BGR 0..1 images, each half
-    the size of the one before, down to 64 px: ``view`` reads the level nearest its scale, so a large
+    the size of the one before, down to 64 px: ``view`` reads the finest level that needs no shrinking, so a large
     window shrunk into a small background is not aliased."""
     photos = []
     for p in photo_files(folder):
