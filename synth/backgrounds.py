@@ -114,8 +114,8 @@ def photo_files(folder: str | Path) -> list[Path]:
 
 def load_photos(folder: str | Path) -> tuple[tuple[np.ndarray, ...], ...]:
     """Every photo in ``folder`` (``photo_files``) as a pyramid of float32 BGR 0..1 images, each half
-    the size of the one before, down to 64 px: ``view`` reads the finest level that needs no shrinking, so a large
-    window shrunk into a small background is not aliased."""
+    the size of the one before, down to 64 px: ``view`` reads the finest level that needs no
+    shrinking, so a large window shrunk into a small background is not aliased."""
     photos = []
     for p in photo_files(folder):
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
