@@ -162,3 +162,12 @@ def photo(w: int, h: int, rng: np.random.Generator, photos) -> np.ndarray:
     if rng.random() < 0.35:
         img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(0.5, 2.5)))
     return np.ascontiguousarray(img, np.float32)
+
+
+def photo_backdrop(w: int, h: int, rng: np.random.Generator, photos, share: float) -> np.ndarray | None:
+    """With probability ``share``, a ``photo`` view as a BGR uint8 image for ``scene.render``'s
+    ``background``; else None (the render draws its procedural one). ``rng`` is the backdrop's own
+    stream, so that the face's draws are the same with or without photos."""
+    if rng.random() >= share:
+        return None
+    return np.clip(photo(w, h, rng, photos) * 255.0 + 0.5, 0, 255).astype(np.uint8)

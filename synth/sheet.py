@@ -13,7 +13,7 @@ import argparse
 import cv2
 import numpy as np
 
-from .backgrounds import load_photos, photo
+from .backgrounds import load_photos, photo_backdrop
 from .scene import render, sample_face
 
 # Colours per region so that a misplaced group stands out.
@@ -36,9 +36,7 @@ def contact_sheet(rows: int = 5, cols: int = 8, seed: int = 0, size: int = 128, 
     tiles = []
     for i in range(rows * cols):
         params = sample_face(rng)
-        backdrop = None
-        if photos and (prng := np.random.default_rng([seed, i, 1])).random() < photo_share:
-            backdrop = np.clip(photo(size, size, prng, photos) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        backdrop = photo_backdrop(size, size, np.random.default_rng([seed, i, 1]), photos, photo_share) if photos else None
         img, pts, info = render(params, size, size, face_px=face_px * rng.uniform(0.8, 1.1), rng=rng,
                                 background=backdrop)
         tile = draw_labels(img, pts)

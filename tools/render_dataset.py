@@ -133,7 +133,7 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     photos folder with its share (the same faces too; their crops move, since the backdrop's draws
     no longer come from the render's stream)."""
     from facemocap.synth import render, sample_face
-    from facemocap.synth.backgrounds import photo
+    from facemocap.synth.backgrounds import photo_backdrop
     from facemocap.synth.occluders import draw_hand, draw_lookalike
     from facemocap.synth.scene import light_of
 
@@ -148,11 +148,9 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         face_px = int(rng.integers(*FACE_PX))
         center = tuple(CANVAS / 2 + rng.normal(0, 4, 2))
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
-    backdrop = None
-    if photos:   # its own stream: which render gets a photo, and the view, leave the face's draws alone
-        prng = np.random.default_rng([seed, SPLITS[split], index, 1])
-        if prng.random() < photo_fraction:
-            backdrop = np.clip(photo(CANVAS, CANVAS, prng, photos_in(photos)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    # Its own stream: which render gets a photo, and the view, leave the face's draws alone.
+    backdrop = photo_backdrop(CANVAS, CANVAS, np.random.default_rng([seed, SPLITS[split], index, 1]),
+                              photos_in(photos), photo_fraction) if photos else None
     img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng,
                             background=backdrop)
     pts = np.asarray(pts, np.float32)
