@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from facemocap.cli import main
-from facemocap.tools.evaluate import NOT_FOUND_NME, REGIONS, auc, plot_ced, read_set, score
+from facemocap.tools.evaluate import NOT_FOUND_NME, REGIONS, auc, plot_ced, read_set, score, systematic_offsets
 
 
 def face(rng: np.random.Generator) -> np.ndarray:
@@ -55,6 +55,44 @@ def test_regions_separate_errors():
     assert s.regions["mouth"] == pytest.approx(0.1)
     assert s.regions["jaw"] == s.regions["eyes"] == s.regions["brows"] == s.regions["nose"] == 0
     assert s.nme_mean == pytest.approx(0.1 * 20 / 68)
+
+
+def rotated_face(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A face at a random roll and size, with its own eye-corner axes (x, y) as rows."""
+    pts = face(rng) - 150.0
+    a, k = rng.uniform(-1.2, 1.2), rng.uniform(0.5, 2.0)   # wide rolls: image axes would not do
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    return pts @ rot.T * k + 300.0, rot.T * k      # eye-corner distance 60 k px, axes rotated by a
+
+
+def test_systematic_offsets_finds_a_shared_offset_in_each_faces_frame():
+    rng = np.random.default_rng(7)
+    gts, preds = [], []
+    for _ in range(40):
+        gt, axes = rotated_face(rng)
+        err = rng.normal(0, 0.01 * 60, (68, 2))      # scatter: 1% of the eye-corner distance a axis
+        err[8] += [0.0, 0.05 * 60]                      # the chin 5% lower on every face, in its own frame
+        preds.append(gt + err @ axes)
+        gts.append(gt)
+    s = score(preds, gts)
+    off = np.array(s.mean_offsets)
+    assert off[8] == pytest.approx([0.0, 0.05], abs=0.005)
+    assert np.abs(np.delete(off, 8, axis=0)).max() < 0.006
+    assert s.regions["jaw"] > 0.0135                 # the chin's 5% spread over the 17 jaw points ...
+    assert s.offset_free["jaw"] < 0.0135             # ... gone once the shared offset is removed
+    assert s.offset_free["eyes"] == pytest.approx(s.regions["eyes"], rel=0.1)
+
+
+def test_systematic_offsets_leave_pure_scatter_alone():
+    rng = np.random.default_rng(8)
+    gts = [rotated_face(rng)[0] for _ in range(8)]
+    preds = [g + rng.normal(0, 2.0, g.shape) for g in gts]
+    s = score(preds, gts)
+    # Leave-one-out: no gain from pure scatter (subtracting a mean that held the face itself
+    # would shrink it by about sqrt(1 - 1/8), 6.5%).
+    assert s.nme_mean * 0.99 <= s.offset_free["all"] <= s.nme_mean * 1.15
+    off, rest = systematic_offsets(preds[:1], gts[:1])                  # one face: nothing to compare with
+    assert np.isnan(off).all() and np.isnan(rest["all"])
 
 
 def test_auc_is_share_of_the_curve_under_the_limit():

@@ -35,6 +35,10 @@ class Score:
     failure_rate: float            # share of faces with NME > FAILURE_NME (not-found faces included)
     auc: float                     # area under the cumulative error curve up to AUC_LIMIT, 0..1
     regions: dict[str, float]      # mean region NME over the faces found
+    # What is left of the NME ("all" and each region, faces found) once each point's mean offset is
+    # removed (``systematic_offsets``), and that offset per point ([x, y] in the eye-corner frame).
+    offset_free: dict[str, float] = field(default_factory=dict)
+    mean_offsets: list[list[float]] = field(repr=False, default_factory=list)
     per_face: list[float] = field(repr=False, default_factory=list)
 
     def as_dict(self, per_face: bool = False) -> dict:
@@ -44,11 +48,20 @@ class Score:
         return d
 
 
-def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """(68,) point errors over the outer-eye-corner distance."""
-    iod = float(np.linalg.norm(gt[45] - gt[36]))
+def eye_corner_frame(gt: np.ndarray) -> tuple[np.ndarray, float]:
+    """The labelled face's axes as rows (x from outer eye corner 36 to 45, y at a right angle to
+    it, down the face in image coordinates) and the corners' distance."""
+    d = gt[45] - gt[36]
+    iod = float(np.linalg.norm(d))
     if iod <= 0:
         raise ValueError("ground truth has coincident outer eye corners (36, 45)")
+    ex = d / iod
+    return np.array([ex, [-ex[1], ex[0]]]), iod
+
+
+def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """(68,) point errors over the outer-eye-corner distance."""
+    _, iod = eye_corner_frame(gt)
     return np.linalg.norm(np.asarray(pred, np.float64) - gt, axis=1) / iod
 
 
@@ -57,6 +70,29 @@ def auc(nmes: np.ndarray, limit: float = AUC_LIMIT) -> float:
     x = np.linspace(0.0, limit, 801)
     y = (np.asarray(nmes)[:, None] <= x[None, :]).mean(axis=0)
     return float(np.sum((y[1:] + y[:-1]) * 0.5 * np.diff(x)) / limit)
+
+
+def systematic_offsets(preds: list[np.ndarray], gts: list[np.ndarray]) -> tuple[np.ndarray, dict[str, float]]:
+    """How much of the error is the same on every face.
+
+    Each point's error is expressed in its labelled face's eye-corner frame, in units of the
+    corners' distance; its mean over the faces is the point's systematic offset, (68, 2). The second
+    result is the NME ("all" and per region) left after subtracting from each face the mean offset
+    of the *other* faces (leave-one-out, so no face's error cancels itself). A large drop says the
+    model and the labels differ by a convention or a shape prior (where annotators put the chin,
+    say) rather than by per-face scatter. Needs two faces or more; NaN otherwise."""
+    if len(preds) < 2:
+        return np.full((68, 2), np.nan), {k: float("nan") for k in ("all", *REGIONS)}
+    errors = []
+    for pred, gt in zip(preds, gts):
+        axes, iod = eye_corner_frame(gt)
+        errors.append((np.asarray(pred, np.float64).reshape(68, 2) - gt) @ axes.T / iod)
+    e = np.array(errors)
+    others = (e.sum(axis=0) - e) / (len(e) - 1)
+    left = np.linalg.norm(e - others, axis=2)                 # (faces, 68)
+    rest = {"all": float(left.mean())}
+    rest.update({k: float(left[:, list(idx)].mean()) for k, idx in REGIONS.items()})
+    return e.mean(axis=0), rest
 
 
 def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
@@ -74,9 +110,12 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
         for name, idx in REGIONS.items():
             regions[name].append(float(e[list(idx)].mean()))
     arr = np.array(nmes)
+    found = [(p, np.asarray(g, np.float64)) for p, g in zip(preds, gts) if p is not None]
+    offsets, offset_free = systematic_offsets([p for p, _ in found], [g for _, g in found])
     return Score(faces=len(arr), not_found=sum(p is None for p in preds), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
+                 offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
                  per_face=[float(v) for v in arr])
 
 
@@ -188,6 +227,13 @@ def format_score(s: Score, title: str) -> str:
              f"  NME mean {s.nme_mean * 100:.2f}%  median {s.nme_median * 100:.2f}%  "
              f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
              "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
+    if s.offset_free and not np.isnan(s.offset_free["all"]):
+        off = np.array(s.mean_offsets)
+        worst = np.argsort(-np.linalg.norm(off, axis=1))[:3]
+        lines += ["  without each point's mean offset (systematic_offsets): "
+                  + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
+                  "  largest mean offsets (x along the eyes, y down the face, % of their distance): "
+                  + "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst)]
     return "\n".join(lines)
 
 
