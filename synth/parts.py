@@ -387,6 +387,9 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
     return np.clip(tex, 0, 1.5), gloss
 
 
+CARUNCLE = np.array([0.40, 0.42, 0.75], np.float32)   # BGR pink of the caruncle, half of its colour (half the skin's)
+
+
 def eye_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Samples]:
     """Eyeballs (sclera, iris, pupil) and the dark socket behind each aperture."""
     out = []
@@ -415,8 +418,16 @@ def eye_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Sa
         icol = np.asarray(look.iris_color, np.float32)[None] * (fib * (1 - 0.5 * ring))[:, None]
         col[iris] = icol[iris]
         col[ang < pupil_r] = 0.03
-        # Shadow of the upper lid on the eyeball.
+        # The caruncle and plica: moist pink tissue over the inner end of the opening, in front of
+        # the eyeball (an iris turned that far goes under it). Without them the white ran to the
+        # inner corner, and on real eyes, whose white ends short of it, the model read the inner
+        # corners 12 % too far apart (session 14, docs/model.md).
         t = head.eye_t(s, p[:, 0])
+        if look.caruncle > 0:
+            pink = smoothstep(1 - look.caruncle, 1 - 0.6 * look.caruncle, t)[:, None]
+            tissue = 0.5 * np.asarray(look.skin, np.float32) * np.array([0.7, 0.7, 1.0], np.float32) + CARUNCLE / 2
+            col = col * (1 - pink) + tissue * pink
+        # Shadow of the upper lid on the eyeball.
         up, _ = head.lids(s, np.clip(t, 0, 1), openness)
         col *= (0.55 + 0.45 * smoothstep(0.0, 0.05, p[:, 1] - up))[:, None]
         gloss = np.full(len(p), 1.6, np.float32)

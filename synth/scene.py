@@ -44,6 +44,7 @@ class Look:
     iris_size: float = 1.0
     pupil: float = 0.4
     sclera: float = 1.0
+    caruncle: float = 0.16                   # inner end of each eye's opening that is pink tissue, not white
     teeth_color: tuple = (0.72, 0.82, 0.88)
     teeth_show: float = 1.0
     mouth_color: tuple = (0.10, 0.10, 0.30)
@@ -384,6 +385,9 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     # Beards with volume (1-3 cm) hide the jaw line under the outline: AFW's bearded faces read the
     # jaw and mouth low (session 11). Drawn last, like fullness, for the same reason.
     look.beard_volume = float(rng.uniform(0.1, 0.3)) if look.facial_hair in ("beard", "goatee") and rng.random() < 0.7 else 0.0
+    # The caruncle and plica fill the inner few millimetres of a real eye's opening (session 14).
+    # From the face's own seed, not rng: the faces sampled after this one stay what they were.
+    look.caruncle = float(np.random.default_rng([seed, 1]).uniform(0.1, 0.22))
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
 
 

@@ -384,3 +384,21 @@ def test_photo_backgrounds_are_seeded_views_without_aliasing(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no photos"):
         backgrounds.load_photos(tmp_path / "empty")
+
+
+def test_the_inner_corner_of_each_eye_is_pink_tissue_not_white():
+    """The caruncle: the inner end of the opening turns pink, the rest of the white stays as it was."""
+    base = FaceParams()
+    plain = replace(base, look=replace(base.look, caruncle=0.0))
+    pink = replace(base, look=replace(base.look, caruncle=0.2))
+    img0, pts, _ = render(plain, 640, 480, face_px=420)
+    img1, pts1, _ = render(pink, 640, 480, face_px=420)
+    assert np.array_equal(pts, pts1)                        # labels do not move
+    for outer, inner in ((36, 39), (45, 42)):
+        def patch(img, t):
+            x, y = pts[outer] + t * (pts[inner] - pts[outer])
+            return img[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2].reshape(-1, 3).astype(float).mean(0)
+        b0, g0, r0 = patch(img0, 0.93)
+        b1, g1, r1 = patch(img1, 0.93)
+        assert r1 / g1 > r0 / g0 + 0.2 and g1 < g0 - 25     # white -> pink near the inner corner
+        assert np.array_equal(patch(img0, 0.2), patch(img1, 0.2))   # the outer white untouched
