@@ -387,7 +387,8 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
     return np.clip(tex, 0, 1.5), gloss
 
 
-CARUNCLE = np.array([0.40, 0.42, 0.75], np.float32)   # BGR pink of the caruncle, half of its colour (half the skin's)
+# BGR pink of the caruncle: its colour is the mean of this and the skin, reddened (eye_samples).
+CARUNCLE = np.array([0.40, 0.42, 0.75], np.float32)
 
 
 def eye_samples(head: HeadShape, e: Expression, look, spacing: float) -> list[Samples]:
