@@ -100,18 +100,21 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     if len(preds) != len(gts) or not gts:
         raise ValueError(f"need equally many predictions and labels, got {len(preds)} and {len(gts)}")
     nmes, regions = [], {k: [] for k in REGIONS}
+    found_preds, found_gts = [], []
     for pred, gt in zip(preds, gts):
         gt = np.asarray(gt, np.float64)
         if pred is None:
             nmes.append(NOT_FOUND_NME)
             continue
-        e = point_errors(np.asarray(pred).reshape(68, 2), gt)
+        pred = np.asarray(pred).reshape(68, 2)
+        e = point_errors(pred, gt)
         nmes.append(float(e.mean()))
         for name, idx in REGIONS.items():
             regions[name].append(float(e[list(idx)].mean()))
+        found_preds.append(pred)
+        found_gts.append(gt)
     arr = np.array(nmes)
-    found = [(p, np.asarray(g, np.float64)) for p, g in zip(preds, gts) if p is not None]
-    offsets, offset_free = systematic_offsets([p for p, _ in found], [g for _, g in found])
+    offsets, offset_free = systematic_offsets(found_preds, found_gts)
     return Score(faces=len(arr), not_found=sum(p is None for p in preds), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
