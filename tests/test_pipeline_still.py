@@ -230,3 +230,17 @@ def test_held_out_lookalikes_stay_clear_of_the_face():
     x0, y0, x1, y1 = (int(round(v)) for v in box_of(points))
     assert np.array_equal(plain[y0:y1, x0:x1], busy[y0:y1, x0:x1])
     assert not np.array_equal(plain, busy)
+
+
+def test_held_out_hard_faces_are_turned_occluded_and_among_distractors():
+    """``synth_set --hard``: the same identities turned HARD_YAW either way, a hand and bars over
+    them and two distractor faces; labels still the face's own 68 points."""
+    from facemocap.tools.synth_set import HARD_YAW, faces
+    plain = list(faces(4))
+    hard = list(faces(4, hard=True))
+    yaws = [extra["yaw"] for *_, extra in hard]
+    assert all(HARD_YAW[0] <= abs(y) <= HARD_YAW[1] for y in yaws), yaws
+    assert {np.sign(y) for y in yaws} == {-1.0, 1.0}                 # both ways
+    for (_, _, img, pts, _), (_, _, himg, hpts, _) in zip(plain, hard):
+        assert hpts.shape == (68, 2) and np.isfinite(hpts).all()
+        assert not np.array_equal(pts, hpts) and not np.array_equal(img, himg)
