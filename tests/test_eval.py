@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from facemocap.cli import main
-from facemocap.tools.evaluate import NOT_FOUND_NME, REGIONS, auc, plot_ced, read_set, score, systematic_offsets
+from facemocap.tools.evaluate import (NOT_FOUND_NME, REGIONS, auc, head_turn, mirrored, plot_ced, read_set, score,
+                                      systematic_offsets)
 
 
 def face(rng: np.random.Generator) -> np.ndarray:
@@ -93,6 +94,44 @@ def test_systematic_offsets_leave_pure_scatter_alone():
     assert s.nme_mean * 0.99 <= s.offset_free["all"] <= s.nme_mean * 1.15
     off, rest = systematic_offsets(preds[:1], gts[:1])                  # one face: nothing to compare with
     assert np.isnan(off).all() and np.isnan(rest["all"])
+
+
+def turned_face(rng: np.random.Generator, turn: float) -> np.ndarray:
+    gt = face(rng)
+    gt[30] = (150.0 + turn * 60, 175.0)          # nose tip ``turn`` eye-corner distances off the midpoint
+    return gt
+
+
+def test_head_turn_is_the_nose_tips_offset_and_mirroring_flips_it():
+    rng = np.random.default_rng(9)
+    assert head_turn(turned_face(rng, 0.0)) == pytest.approx(0.0)
+    gt = turned_face(rng, 0.3)
+    assert head_turn(gt) == pytest.approx(0.3)
+    assert head_turn(mirrored(gt)) == pytest.approx(-0.3)
+    np.testing.assert_allclose(mirrored(mirrored(gt)), gt)
+    np.testing.assert_allclose(mirrored(gt)[36], gt[45] * [-1, 1])     # the corners swap sides and names
+
+
+def test_offsets_by_head_turn_add_up_left_and_right_turns():
+    """The nose read 6% too frontal on every turned face, half of them turned each way: one shared
+    offset once each face is mirrored to point the same way (in image axes the two would cancel)."""
+    rng = np.random.default_rng(10)
+    gts, preds = [], []
+    for i in range(40):
+        turn = [0.0, 0.05, 0.15, 0.4][i % 4] * (1 if i % 8 < 4 else -1)
+        gt = turned_face(rng, turn)
+        pred = gt + rng.normal(0, 0.005 * 60, gt.shape)
+        if abs(turn) >= 0.25:
+            pred[27:36, 0] -= np.sign(turn) * 0.06 * 60
+        gts.append(gt)
+        preds.append(pred)
+    preds[1] = None                                          # a frontal face not found
+    b = score(preds, gts).by_turn
+    assert [b[k]["faces"] for k in ("frontal", "half", "turned")] == [20, 10, 10]
+    assert b["frontal"]["not_found"] == 1 and b["turned"]["not_found"] == 0
+    assert b["turned"]["nme_mean"] > 0.006 + b["half"]["nme_mean"]         # the nose: 9 of 68 points 6% off
+    assert b["turned"]["offset_free"] < b["half"]["nme_mean"] * 1.2         # ... is a shared offset
+    assert b["half"]["offset_free"] == pytest.approx(b["half"]["nme_mean"], rel=0.15)
 
 
 def test_auc_is_share_of_the_curve_under_the_limit():

@@ -22,6 +22,10 @@ AUC_LIMIT = 0.08
 NOT_FOUND_NME = 0.5
 REGIONS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
            "eyes": range(36, 48), "mouth": range(48, 68)}
+# Faces by how far the head is turned (``head_turn``: the labelled nose tip's offset from the outer
+# eye corners' midpoint along their line, in their distance). Session 14's split: AFW has 162 / 118 /
+# 57 faces in these; the 57 turned ones carried 1.9 points of its mean.
+TURN_BUCKETS = {"frontal": (0.0, 0.1), "half": (0.1, 0.25), "turned": (0.25, float("inf"))}
 
 
 @dataclass
@@ -39,6 +43,9 @@ class Score:
     # removed (``systematic_offsets``), and that offset per point ([x, y] in the eye-corner frame).
     offset_free: dict[str, float] = field(default_factory=dict)
     mean_offsets: list[list[float]] = field(repr=False, default_factory=list)
+    # Per TURN_BUCKETS bucket: faces, not_found, nme_mean and offset_free (the faces found, each
+    # mirrored so its nose points the same way, so that offsets of left and right turns add up).
+    by_turn: dict[str, dict] = field(default_factory=dict)
     per_face: list[float] = field(repr=False, default_factory=list)
 
     def as_dict(self, per_face: bool = False) -> dict:
@@ -57,6 +64,19 @@ def eye_corner_frame(gt: np.ndarray) -> tuple[np.ndarray, float]:
         raise ValueError("ground truth has coincident outer eye corners (36, 45)")
     ex = d / iod
     return np.array([ex, [-ex[1], ex[0]]]), iod
+
+
+def head_turn(gt: np.ndarray) -> float:
+    """Signed offset of the labelled nose tip (30) from the outer eye corners' midpoint along their
+    line, in their distance: 0 frontal, > 0 nose towards point 45's side."""
+    axes, iod = eye_corner_frame(gt)
+    return float((gt[30] - (gt[36] + gt[45]) / 2) @ axes[0] / iod)
+
+
+def mirrored(points: np.ndarray) -> np.ndarray:
+    """A 68-point set as the mirrored face's (x negated, left and right points swapped)."""
+    from facemocap.server.crop import FLIP_68
+    return (np.asarray(points, np.float64) * [-1.0, 1.0])[FLIP_68]
 
 
 def point_errors(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
@@ -119,7 +139,25 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
                  offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
-                 per_face=[float(v) for v in arr])
+                 by_turn=score_by_turn(preds, gts, arr), per_face=[float(v) for v in arr])
+
+
+def score_by_turn(preds: list[np.ndarray | None], gts: list[np.ndarray], nmes: np.ndarray) -> dict[str, dict]:
+    """``Score.by_turn``: the faces of each TURN_BUCKETS bucket (nmes: each face's NME)."""
+    turns = np.array([head_turn(np.asarray(g, np.float64)) for g in gts])
+
+    def same_way(i: int, points) -> np.ndarray:          # every nose towards point 45's side
+        points = np.asarray(points, np.float64).reshape(68, 2)
+        return mirrored(points) if turns[i] < 0 else points
+
+    out = {}
+    for name, (lo, hi) in TURN_BUCKETS.items():
+        idx = [i for i, t in enumerate(turns) if lo <= abs(t) < hi]
+        found = [i for i in idx if preds[i] is not None]
+        _, rest = systematic_offsets([same_way(i, preds[i]) for i in found], [same_way(i, gts[i]) for i in found])
+        out[name] = {"faces": len(idx), "not_found": len(idx) - len(found),
+                     "nme_mean": float(nmes[idx].mean()) if idx else float("nan"), "offset_free": rest["all"]}
+    return out
 
 
 def plot_ced(curves: dict[str, list[float]], path: Path, limit: float = 0.15, size=(640, 440)) -> None:
@@ -237,6 +275,11 @@ def format_score(s: Score, title: str) -> str:
                   + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
                   "  largest mean offsets (x along the eyes, y down the face, % of their distance): "
                   + "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst)]
+    if s.by_turn:
+        lines.append("  by head turn (head_turn: nose tip off the eyes' midpoint), NME mean / without the bucket's "
+                     "mean offsets: " + "  ".join(
+                         f"{k} {v['faces']} faces {v['nme_mean'] * 100:.2f} / {v['offset_free'] * 100:.2f}%"
+                         for k, v in s.by_turn.items() if v["faces"]))
     return "\n".join(lines)
 
 
