@@ -14,7 +14,8 @@ clear of its box, for what detect mode does with things that look like faces.
 ``--hard`` makes faces the model is less sure of, for choices that hinge on its confidence
 (which face of a photo is *the* face): turned 35-70 degrees, a hand and one or two bars over it, two
 distractor faces behind it. Plain held-out renders all score 0.99 or more even blurred, shrunk,
-darkened or noised (session 14); 4% of these score under 0.99 (AFW's labelled faces: 2.1%).
+darkened or noised (session 14); 4% of these score under 0.99 with model v0.14.0 (AFW's labelled
+faces: 2.1%). docs/capture.md (6) has what they decided.
 """
 
 from __future__ import annotations
