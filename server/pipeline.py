@@ -135,9 +135,12 @@ SEARCH_THRESHOLD = 0.9
 # noise image passed (0.90).
 SEARCH_CANDIDATES = 3
 # A candidate the model is at least this sure of counts as a face when a still photo's face is chosen
-# (``largest_face``). On the 300 held-out renders (model v0.4.0) 99% of acquired faces score 0.9989
-# or more.
-SURE_THRESHOLD = 0.99
+# (``largest_face``). 0.99 from session 5 (300 held-out renders, model v0.4.0: 99% of acquired faces
+# score 0.9989 or more), where any value from 0.5 to 0.999 chose the same faces. Session 15, on
+# renders the model is less sure of (``synth_set --hard``; docs/capture.md (6)), with 0.95 written
+# down as the candidate before a fresh hard set was rendered (seed 5000011, 300 faces, v0.14.0,
+# detect): right face 93.0 -> 94.3%, NME mean 25.26 -> 24.65%; plain held-out renders 5.60 -> 5.53%.
+SURE_THRESHOLD = 0.95
 # Two candidates whose landmark boxes overlap at least this much (intersection over union) are one face.
 SAME_FACE_IOU = 0.3
 
