@@ -119,23 +119,21 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     """Score predictions (None = face not found) against ground-truth (68, 2) point sets."""
     if len(preds) != len(gts) or not gts:
         raise ValueError(f"need equally many predictions and labels, got {len(preds)} and {len(gts)}")
+    gts = [np.asarray(g, np.float64) for g in gts]
+    preds = [None if p is None else np.asarray(p).reshape(68, 2) for p in preds]
     nmes, regions = [], {k: [] for k in REGIONS}
-    found_preds, found_gts = [], []
     for pred, gt in zip(preds, gts):
-        gt = np.asarray(gt, np.float64)
         if pred is None:
             nmes.append(NOT_FOUND_NME)
             continue
-        pred = np.asarray(pred).reshape(68, 2)
         e = point_errors(pred, gt)
         nmes.append(float(e.mean()))
         for name, idx in REGIONS.items():
             regions[name].append(float(e[list(idx)].mean()))
-        found_preds.append(pred)
-        found_gts.append(gt)
     arr = np.array(nmes)
-    offsets, offset_free = systematic_offsets(found_preds, found_gts)
-    return Score(faces=len(arr), not_found=sum(p is None for p in preds), nme_mean=float(arr.mean()),
+    found = [i for i, p in enumerate(preds) if p is not None]
+    offsets, offset_free = systematic_offsets([preds[i] for i in found], [gts[i] for i in found])
+    return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
                  offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
@@ -143,11 +141,11 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
 
 
 def score_by_turn(preds: list[np.ndarray | None], gts: list[np.ndarray], nmes: np.ndarray) -> dict[str, dict]:
-    """``Score.by_turn``: the faces of each TURN_BUCKETS bucket (nmes: each face's NME)."""
-    turns = np.array([head_turn(np.asarray(g, np.float64)) for g in gts])
+    """``Score.by_turn``: the faces of each TURN_BUCKETS bucket (as ``score`` passes them: (68, 2)
+    arrays, labels float64; nmes: each face's NME)."""
+    turns = np.array([head_turn(g) for g in gts])
 
-    def same_way(i: int, points) -> np.ndarray:          # every nose towards point 45's side
-        points = np.asarray(points, np.float64).reshape(68, 2)
+    def same_way(i: int, points: np.ndarray) -> np.ndarray:     # every nose towards point 45's side
         return mirrored(points) if turns[i] < 0 else points
 
     out = {}
