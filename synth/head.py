@@ -64,6 +64,28 @@ _FRONT = _knots([(-1.45, 0.05), (-1.3, -0.45), (-1.0, -0.80), (-0.6, -0.97), (-0
 _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.15), (0.3, 1.0), (0.6, 0.9),
                 (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.42), (1.43, -0.95)])
 
+# The midline in front of the face's first design (Identity.midface 1; 0 = before session 16): knots
+# (chart y, extra relief in U) and the relief's half-width at those heights. Measured against
+# MediaPipe's canonical face mesh (face_geometry/data/canonical_face_model.obj, Apache-2.0; its vertex
+# coordinates in cm, read as figures only), whose midline lies this much further in front of the outer
+# eye corners than the first design's: the nose dorsum 0.06-0.11 U, the tip 0.05 U, under the nose
+# and the upper lip 0.07-0.10 U (the first design had a crease there). One 3D photogrammetry subject
+# (Progress in Orthodontics 2013, 14:32) agrees on the subnasale: about 0.31 U in front of the outer
+# eye corners, the first design 0.23. The nasion, the inner lips, the mouth corners and the chin
+# already matched (within 0.03 U) and are left. Why it matters: a nose 0.08 U too shallow moves by
+# 0.08 sin(yaw) U less when the head turns, and on real turned faces the model put the nose and the
+# mouth's midline 5-10 % of the eye-corner distance towards frontal (docs/model.md, session 15).
+_MIDFACE = np.array([(-0.02, 0.0, 0.15), (0.03, 0.026, 0.15), (0.11, 0.060, 0.15), (0.19, 0.085, 0.15),
+                     (0.27, 0.105, 0.15), (0.36, 0.092, 0.15), (0.435, 0.047, 0.15), (0.48, 0.030, 0.225),
+                     (0.52, 0.030, 0.225), (0.59, 0.095, 0.30), (0.69, 0.090, 0.30), (0.725, 0.060, 0.30),
+                     (0.76, 0.0, 0.30)]).T
+# The nose's half-width at heights (nose-length units): the first design's, and twice it down to the
+# tip with midface 1 (the canonical mesh's dorsum is flat-topped; the first design's was a ridge 0.1 U
+# behind it 0.05 U off the midline). With both, the canonical mesh's surface from the eyes' lower lids
+# to the upper lip is matched within 0.022 U rms at 39 of its vertices (0.082 U before).
+_NOSE_SIGMA_Y = [-0.2, 0.1, 0.3, 0.45, 0.55]
+_NOSE_SIGMA = np.array([[0.07, 0.062, 0.068, 0.085, 0.09], [0.14, 0.124, 0.136, 0.17, 0.09]])
+
 # Full faces (Identity.fullness 1): soft tissue outside the jaw line. Jowls widen the outline from the
 # cheeks down by up to FULL_JOWL U, and a double chin hangs the underside up to FULL_SAG U below the
 # chin. The jaw points stay on the lean face's outline: 300-W annotators trace the jaw line on full
@@ -149,6 +171,7 @@ class Identity:
     brow_asym: float = 0.0          # the image-right brow sits this much higher (U)
     temples: float = 0.0            # the outline above the eyes narrowed by this fraction (0.6 U up and above)
     fullness: float = 0.0           # 0 lean .. 1 full: jowls and a double chin outside the jaw line
+    midface: float = 1.0            # the midline's relief beyond the first design (_MIDFACE); 0 = before session 16
 
 
 @dataclass
@@ -338,8 +361,11 @@ class HeadShape:
         ny = y / nl
         h = np.interp(ny, [-0.25, -0.05, 0.05, 0.25, 0.40, 0.445, 0.50, 0.56, 0.62],
                       [0.0, 0.075, 0.09, 0.16, 0.25, 0.26, 0.20, 0.08, 0.0]) * i.nose_height
-        sig = np.interp(ny, [-0.2, 0.1, 0.3, 0.45, 0.55], [0.07, 0.062, 0.068, 0.085, 0.09]) * i.nose_width
+        sig = np.interp(ny, _NOSE_SIGMA_Y, _NOSE_SIGMA[0] + i.midface * (_NOSE_SIGMA[1] - _NOSE_SIGMA[0])) * i.nose_width
         r = h * np.exp(-(x / sig) ** 2)
+        if i.midface:
+            ky, kd, ks = _MIDFACE
+            r += i.midface * np.interp(ny, ky, kd, 0.0, 0.0) * np.exp(-(x / np.interp(ny, ky, ks)) ** 2)
         r += 0.05 * np.exp(-((y + 0.17 - self.brow_y * 0.5) / 0.1) ** 2) * np.exp(-(x / 0.6) ** 4)   # brow ridge
         # The Gaussian bumps (_bump_table), all at once: (N, K), weighted by their amplitudes.
         a, cx, sx, cy, sy = self._bumps
