@@ -93,13 +93,16 @@ def continuous_quaternion(q: tuple[float, float, float, float],
 # Chosen by measurement (docs/capture.md): on 80-120 random synthetic identities with exact labels
 # (1.5 px noise) the median rotation error was 5.3 deg with these 13 points, 6.0 with a hand-built
 # anthropometric model plus jaw points, 5.9 with this model plus jaw points, 12 for the seed's six.
+# Session 16: the renderer's midline came forward (synth/head.py, _MIDFACE); each point moved with it
+# (the nose tip by 4.5 mm, so everything else is 4.5 mm further back from it, and the dorsum, base and inner
+# corners by their own change), keeping the earlier calibration of the rest.
 FACE_MODEL_MM: dict[int, tuple[float, float, float]] = {
-    0: (-74.0, 36.5, -104.7), 1: (-73.0, 16.6, -101.2), 2: (-70.6, -3.6, -98.0),
-    14: (70.6, -3.6, -97.9), 15: (73.0, 16.6, -101.1), 16: (74.0, 36.5, -104.6),
-    27: (0.0, 39.6, -15.2), 28: (0.0, 26.4, -12.1), 29: (0.0, 13.2, -6.9), 30: (0.0, 0.0, 0.0),
-    31: (-14.4, -8.5, -20.8), 32: (-7.2, -11.2, -18.5), 33: (0.0, -13.5, -18.5),
-    34: (7.2, -11.2, -18.5), 35: (14.4, -8.5, -20.8),
-    36: (-45.0, 37.9, -42.3), 39: (-19.4, 36.5, -30.4), 42: (19.4, 36.5, -30.4), 45: (45.0, 37.9, -42.3),
+    0: (-74.0, 36.5, -109.2), 1: (-73.0, 16.6, -105.7), 2: (-70.6, -3.6, -102.5),
+    14: (70.6, -3.6, -102.4), 15: (73.0, 16.6, -105.6), 16: (74.0, 36.5, -109.1),
+    27: (0.0, 39.6, -19.2), 28: (0.0, 26.4, -10.5), 29: (0.0, 13.2, -2.1), 30: (0.0, 0.0, 0.0),
+    31: (-14.4, -8.5, -22.3), 32: (-7.2, -11.2, -17.9), 33: (0.0, -13.5, -15.3),
+    34: (7.2, -11.2, -17.9), 35: (14.4, -8.5, -22.3),
+    36: (-45.0, 37.9, -46.8), 39: (-19.4, 36.5, -34.2), 42: (19.4, 36.5, -34.2), 45: (45.0, 37.9, -46.8),
 }
 DEFAULT_POSE_POINTS = (27, 28, 29, 30, 31, 32, 33, 34, 35, 36, 39, 42, 45)
 
