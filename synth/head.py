@@ -65,14 +65,15 @@ _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.1
                 (0.9, 0.75), (1.1, 0.30), (1.25, 0.0), (1.35, -0.42), (1.43, -0.95)])
 
 # The midline in front of the face's first design (Identity.midface 1; 0 = before session 16): knots
-# (chart y, extra relief in U) and the relief's half-width at those heights. Measured against
+# (height in nose-length units like the nose's profile, extra relief in U, the relief's half-width). Measured against
 # MediaPipe's canonical face mesh (face_geometry/data/canonical_face_model.obj, Apache-2.0; its vertex
 # coordinates in cm, read as figures only), whose midline lies this much further in front of the outer
 # eye corners than the first design's: the nose dorsum 0.06-0.11 U, the tip 0.05 U, under the nose
 # and the upper lip 0.07-0.10 U (the first design had a crease there). One 3D photogrammetry subject
 # (Progress in Orthodontics 2013, 14:32) agrees on the subnasale: about 0.31 U in front of the outer
-# eye corners, the first design 0.23. The nasion, the inner lips, the mouth corners and the chin
-# already matched (within 0.03 U) and are left. Why it matters: a nose 0.08 U too shallow moves by
+# eye corners, the first design 0.23. The nasion, the inner lips and the mouth corners already matched
+# (within 0.03 U); the mesh's lower lip (+0.04 U) and chin underside (+0.04-0.08 U) did not and are
+# left for a later step. Why it matters: a nose 0.08 U too shallow moves by
 # 0.08 sin(yaw) U less when the head turns, and on real turned faces the model put the nose and the
 # mouth's midline 5-10 % of the eye-corner distance towards frontal (docs/model.md, session 15).
 _MIDFACE = np.array([(-0.02, 0.0, 0.15), (0.03, 0.026, 0.15), (0.11, 0.060, 0.15), (0.19, 0.085, 0.15),
