@@ -72,8 +72,7 @@ _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.1
 # and the upper lip 0.07-0.10 U (the first design had a crease there). One 3D photogrammetry subject
 # (Progress in Orthodontics 2013, 14:32) agrees on the subnasale: about 0.31 U in front of the outer
 # eye corners, the first design 0.23. The nasion, the inner lips and the mouth corners already matched
-# (within 0.03 U); the mesh's lower lip (+0.04 U) and chin underside (+0.04-0.08 U) did not and are
-# left for a later step. Why it matters: a nose 0.08 U too shallow moves by
+# (within 0.03 U); the lower lip and the chin's underside did not and are _LOWER_MIDFACE's. Why it matters: a nose 0.08 U too shallow moves by
 # 0.08 sin(yaw) U less when the head turns, and on real turned faces the model put the nose and the
 # mouth's midline 5-10 % of the eye-corner distance towards frontal (docs/model.md, session 15).
 _MIDFACE = np.array([(-0.02, 0.0, 0.15), (0.03, 0.026, 0.15), (0.11, 0.060, 0.15), (0.19, 0.085, 0.15),
@@ -84,6 +83,12 @@ _MIDFACE = np.array([(-0.02, 0.0, 0.15), (0.03, 0.026, 0.15), (0.11, 0.060, 0.15
 # tip with midface 1 (the canonical mesh's dorsum is flat-topped; the first design's was a ridge 0.1 U
 # behind it 0.05 U off the midline). With both, the canonical mesh's surface from the eyes' lower lids
 # to the upper lip is matched within 0.022 U rms at 39 of its vertices (0.082 U before).
+# The lower face's share (session 17), bumps like _bump_table's, also scaled by Identity.midface: the mesh's
+# lower lip stands 0.03-0.05 U further forward than the first design's and its chin is broader and fuller
+# underneath (0.04 U at the menton, 0.07-0.11 U at its lower sides). Fit to the mesh's 50 vertices from the
+# upper lip to the menton within 0.021 U rms (0.033 before). (amplitude, x sigma, height below the mouth
+# line, y sigma); the lower lip is centred on its outer edge.
+_LOWER_MIDFACE = ((0.05, 0.15, 0.11, 0.06), (0.11, 0.35, 0.46, 0.09))
 _NOSE_SIGMA_Y = [-0.2, 0.1, 0.3, 0.45, 0.55]
 _NOSE_SIGMA = np.array([[0.07, 0.062, 0.068, 0.085, 0.09], [0.14, 0.124, 0.136, 0.17, 0.09]])
 
@@ -378,7 +383,7 @@ class HeadShape:
     def _bump_table(self):
         """(amplitude, x centre, x sigma, y centre, y sigma) of the facial bumps (|x| is used, all are
         symmetric): alae, eye sockets, cheekbones, zygoma and temples (a flatter face front), upper
-        lip, philtrum, lower lip, labiomental groove, chin."""
+        lip, philtrum, lower lip, labiomental groove, chin, and the lower face's midline share."""
         i = self.ident
         nl, nw, my = self.nose_len / 0.43, i.nose_width, self.mouth_y
         rows = [
@@ -391,7 +396,7 @@ class HeadShape:
             (0.05 * i.lower_lip, 0.0, 0.26 * i.mouth_width, my + 0.08, 0.07),
             (-0.02, 0.0, 0.25, my + 0.22 * LOWER_FACE, 0.05),
             (0.05 * i.chin_depth, 0.0, 0.25 * i.chin_width, my + 0.40 * LOWER_FACE, 0.12 * LOWER_FACE),
-        ]
+        ] + [(i.midface * a, 0.0, sx, my + dy, sy) for a, sx, dy, sy in _LOWER_MIDFACE]
         return tuple(np.array(c, np.float64) for c in zip(*rows))
 
     def _static_z(self, x, y):

@@ -283,8 +283,9 @@ def test_the_chin_sits_in_front_of_the_eye_corners_and_turns_with_the_nose():
 def test_the_midline_in_front_of_the_eye_corners_has_real_faces_depths():
     """Session 16: the nose and the upper lip stand as far in front of the outer eye corners as on
     MediaPipe's canonical face mesh (nose tip 0.48 U, subnasale 0.32, upper lip 0.32, dorsum halfway
-    0.46); the first design (midface 0) was 0.05-0.10 U shallower, and the points it left alone (the
-    nasion, the mouth corners, the inner lips, the chin) stay where they were."""
+    0.46) and, since session 17, the lower lip and the chin's underside too (lower lip 0.27, menton
+    0.12); the first design (midface 0) was 0.03-0.10 U shallower, and the points it left alone (the
+    nasion, the mouth corners, the inner lips, the jaw beside the chin) stay where they were."""
     from facemocap.synth.head import HeadShape, Identity
     from facemocap.synth.scene import landmarks_3d
 
@@ -295,8 +296,9 @@ def test_the_midline_in_front_of_the_eye_corners_has_real_faces_depths():
     new, old = ahead(1.0), ahead(0.0)
     assert new[30] == pytest.approx(0.485, abs=0.02) and new[33] == pytest.approx(0.32, abs=0.02)
     assert new[51] == pytest.approx(0.31, abs=0.02) and new[29] == pytest.approx(0.46, abs=0.02)
-    assert np.all(new[[29, 30, 33, 51]] - old[[29, 30, 33, 51]] > 0.04)
-    for k in (27, 48, 54, 62, 66, 8):
+    assert new[57] == pytest.approx(0.27, abs=0.02) and new[8] == pytest.approx(0.10, abs=0.025)
+    assert np.all(new[[29, 30, 33, 51, 57]] - old[[29, 30, 33, 51, 57]] > 0.04) and new[8] - old[8] > 0.02
+    for k in (27, 48, 54, 62, 66, 7, 9):
         assert new[k] == pytest.approx(old[k], abs=0.01)
 
 
