@@ -287,7 +287,10 @@ def sample_identity(rng: np.random.Generator) -> Identity:
         nose_height=1 + _n(rng, 0.15), mouth_width=1 + _n(rng, 0.07), mouth_y=_n(rng, 0.03),
         upper_lip=1 + _n(rng, 0.2), lower_lip=1 + _n(rng, 0.2), brow_height=_n(rng, 0.03),
         brow_arch=1 + _n(rng, 0.25), brow_thickness=1 + _n(rng, 0.25), cheeks=1 + _n(rng, 0.4),
-        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02))
+        chin_depth=1 + _n(rng, 0.3), eye_asym=_n(rng, 0.012), brow_asym=_n(rng, 0.02),
+        # Noses, lips and chins shallower and deeper than the canonical mesh (drawn last so that the
+        # draws before it, and so every other identity trait, stay as they were for a seed).
+        midface=1 + _n(rng, 0.3))
 
 
 def sample_expression(rng: np.random.Generator) -> Expression:
