@@ -132,6 +132,9 @@ def test_offsets_by_head_turn_add_up_left_and_right_turns():
     assert b["turned"]["nme_mean"] > 0.006 + b["half"]["nme_mean"]         # the nose: 9 of 68 points 6% off
     assert b["turned"]["offset_free"] < b["half"]["nme_mean"] * 1.2         # ... is a shared offset
     assert b["half"]["offset_free"] == pytest.approx(b["half"]["nme_mean"], rel=0.15)
+    nose = np.array(b["turned"]["mean_offsets"])[27:36, 0]               # towards frontal: -6% on every nose point
+    assert np.all(np.abs(nose + 0.06) < 0.01) and np.abs(np.array(b["turned"]["mean_offsets"])[:27]).max() < 0.01
+    assert np.abs(np.array(b["half"]["mean_offsets"])).max() < 0.01
 
 
 def test_auc_is_share_of_the_curve_under_the_limit():

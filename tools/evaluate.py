@@ -43,8 +43,9 @@ class Score:
     # removed (``systematic_offsets``), and that offset per point ([x, y] in the eye-corner frame).
     offset_free: dict[str, float] = field(default_factory=dict)
     mean_offsets: list[list[float]] = field(repr=False, default_factory=list)
-    # Per TURN_BUCKETS bucket: faces, not_found, nme_mean and offset_free (the faces found, each
-    # mirrored so its nose points the same way, so that offsets of left and right turns add up).
+    # Per TURN_BUCKETS bucket: faces, not_found, nme_mean, offset_free and mean_offsets (the faces
+    # found, each mirrored so its nose points the same way, so that offsets of left and right turns add
+    # up: x > 0 is towards the side the nose points to).
     by_turn: dict[str, dict] = field(default_factory=dict)
     per_face: list[float] = field(repr=False, default_factory=list)
 
@@ -152,9 +153,10 @@ def score_by_turn(preds: list[np.ndarray | None], gts: list[np.ndarray], nmes: n
     for name, (lo, hi) in TURN_BUCKETS.items():
         idx = [i for i, t in enumerate(turns) if lo <= abs(t) < hi]
         found = [i for i in idx if preds[i] is not None]
-        _, rest = systematic_offsets([same_way(i, preds[i]) for i in found], [same_way(i, gts[i]) for i in found])
+        offsets, rest = systematic_offsets([same_way(i, preds[i]) for i in found], [same_way(i, gts[i]) for i in found])
         out[name] = {"faces": len(idx), "not_found": len(idx) - len(found),
-                     "nme_mean": float(nmes[idx].mean()) if idx else float("nan"), "offset_free": rest["all"]}
+                     "nme_mean": float(nmes[idx].mean()) if idx else float("nan"), "offset_free": rest["all"],
+                     "mean_offsets": np.round(offsets, 5).tolist()}
     return out
 
 
@@ -278,6 +280,12 @@ def format_score(s: Score, title: str) -> str:
                      "mean offsets: " + "  ".join(
                          f"{k} {v['faces']} faces {v['nme_mean'] * 100:.2f} / {v['offset_free'] * 100:.2f}%"
                          for k, v in s.by_turn.items() if v["faces"]))
+        for k, v in s.by_turn.items():
+            off = np.array(v["mean_offsets"])
+            if v["faces"] > v["not_found"] + 1:
+                worst = np.argsort(-np.linalg.norm(off, axis=1))[:4]
+                lines.append(f"    {k}: largest mean offsets (x towards the nose's side, y down, %): "
+                             + "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst))
     return "\n".join(lines)
 
 
