@@ -143,6 +143,13 @@ SEARCH_CANDIDATES = 3
 SURE_THRESHOLD = 0.95
 # Two candidates whose landmark boxes overlap at least this much (intersection over union) are one face.
 SAME_FACE_IOU = 0.3
+# Of one face's readings only those within this mean point distance of its most confident one (as a
+# fraction of that reading's side) are averaged: a reading of a crop that also held hair, neck or a hand
+# can be sure and overlap the face, yet put every point off, and the mean carried it into the face
+# (real photos read too large, session 17). Chosen on v0.15.0's detect candidates of five held-out render
+# sets (synth-eval-v16, synth-hard-v15..hard4-v15), NME mean summed over them: every reading 112.13,
+# 0.02 111.67, 0.04 111.61, 0.06 111.61, 0.08 111.70, 0.12 111.72 (ties go to the larger).
+SAME_FACE_AGREE = 0.06
 
 
 def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirror: bool = True,
@@ -191,7 +198,8 @@ def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[Landma
     """A still photo's face among its candidates (result, box): of the faces the model is sure of
     (SURE_THRESHOLD) the largest wins, else the most confident candidate; None when there is none.
     Sure candidates that overlap (SAME_FACE_IOU, with the group's most confident one) are one face:
-    its size and box are its most confident reading's, its points the mean of all its readings.
+    its size and box are its most confident reading's, its points the mean of the readings that agree
+    with that one (SAME_FACE_AGREE).
 
     Before, the first source to find anything won (the cascade's first pass, the search only behind
     an unsure detection), so a smaller distractor face or a false positive the model was sure of beat
@@ -214,7 +222,9 @@ def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[Landma
             same.append(c)
     readings = max(faces, key=lambda f: _side(f[0][0].points))
     best, box = readings[0]
-    return mean_reading([r for r, _ in readings], best.face_confidence), box
+    agree = SAME_FACE_AGREE * _side(best.points)
+    return mean_reading([r for r, _ in readings if np.linalg.norm(r.points - best.points, axis=1).mean() <= agree],
+                        best.face_confidence), box
 
 
 def landmarks_for_image(image: np.ndarray, box: tuple[float, float, float, float] | None = None,

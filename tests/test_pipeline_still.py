@@ -188,14 +188,15 @@ def test_largest_face_groups_overlapping_candidates_and_prefers_sure_ones():
     unsure_large = face(100, 80, 0.9)
     np.testing.assert_array_equal(chosen_points([small, unsure_large]), small[0].points)  # only sure ones compete on size
     assert largest_face([unsure_large, face(0, 50, 0.5)]) is unsure_large      # none sure: the most confident
-    # one face read twice (boxes overlapping): it counts at its most confident reading's size and box,
-    # with the mean of both readings' points
-    sharp, loose = face(100, 80, 0.9999), face(95, 95, 0.995)
-    result, box = largest_face([loose, sharp, small])                    # 80 > 50; loose's 95 is not its size
+    # one face read three times (boxes overlapping): it counts at its most confident reading's size and
+    # box, with the mean of the readings that agree with it; one that puts every point off (a crop that
+    # held hair and neck too) is left out of the mean, however sure it is
+    sharp, loose, too_large = face(100, 80, 0.9999), face(98, 83, 0.995), face(90, 110, 0.9995)
+    result, box = largest_face([loose, too_large, sharp, small])          # 80 > 50; 110 is not its size
     np.testing.assert_allclose(result.points, (sharp[0].points + loose[0].points) / 2)
     assert box == sharp[1] and result.face_confidence == 0.9999
     other = face(0, 90, 0.999)
-    np.testing.assert_array_equal(chosen_points([loose, sharp, other]), other[0].points)   # a separate 90 beats 80
+    np.testing.assert_array_equal(chosen_points([too_large, sharp, other]), other[0].points)   # a separate 90 beats 80
 
 
 def test_a_jittered_read_is_the_mean_of_its_crops_and_only_the_last_pass_is_jittered(packaged):
