@@ -236,3 +236,28 @@ def test_photo_backgrounds_keep_the_faces_and_are_recorded(tmp_path):
         render_dataset.main(cli + ["--photo-share", "0.9"])
     with pytest.raises(SystemExit, match="no photos"):
         render_dataset.main(["--out", str(tmp_path / "other"), "--photos", str(tmp_path)])
+
+
+def test_acquisition_crops_are_too_large_positives_of_the_same_faces():
+    """``render_dataset --acquire``: a share of positive renders, drawn from its own stream, whose first
+    crop is ACQUIRE_SCALE x the nominal one (a positive, the whole face inside it, the face drawn
+    smaller so the crop fits the canvas); the other crop stays a detector crop; negatives, and every
+    render at share 0, are as before."""
+    rd = render_dataset
+    kind, scale, yaw = (rd.INFO_KEYS.index(k) for k in ("kind", "scale", "yaw"))
+    seen = 0
+    for index in range(30):
+        plain = rd.make_samples(3, "train", index)
+        assert all(np.array_equal(a[0], b[0]) for a, b in zip(plain, rd.make_samples(3, "train", index, acquire_fraction=0.0)))
+        every = rd.make_samples(3, "train", index, acquire_fraction=1.0)
+        if plain[0][2] == 0.0:                                     # a negative render: untouched
+            assert all(np.array_equal(a[0], b[0]) for a, b in zip(plain, every))
+            continue
+        seen += 1
+        (img, pts, conf, info), detect = every[0], every[1]
+        assert info[kind] == rd.KIND_ACQUIRE and detect[3][kind] == rd.KIND_DETECT and conf == 1.0
+        assert rd.ACQUIRE_SCALE[0] <= info[scale] <= rd.ACQUIRE_SCALE[1]
+        assert info[yaw] == plain[0][3][yaw]                       # the same face
+        extent = (pts.max(0) - pts.min(0)).max()                   # crop-normalised: the face is that much smaller
+        assert np.all(pts > 0) and np.all(pts < 1) and 0.85 < extent * rd.CROP_SCALE * info[scale] < 1.2
+    assert seen >= 10

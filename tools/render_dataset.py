@@ -47,10 +47,18 @@ HAND_FRACTION = 0.3      # share of negative renders (without a lookalike) whose
                          # alone: v0.11.0 was 0.988 sure of a hand holding a phone (AFW, session 12)
 PHOTO_FRACTION = 0.5     # share of renders (with --photos) on a view of a real face-free photo instead of a
                          # procedural background: v0.12.0 was sure of foliage and fabric on AFW (session 13)
+# Acquisition crops (--acquire SHARE of the positive renders; 0 until a model is trained with them): the
+# still path reads faces in crops 1.6x and 2.5x too large (pipeline.ACQUIRE_SCALES) and in the search's
+# squares, while positives were only ever 0.8-1.25x. On AFW such a crop reads the face too large and the
+# re-crops keep it (10 % of faces from 1.6x; renders 0.3 %; docs/model.md, session 17). Such a render's
+# face is drawn ACQUIRE_SHRINK as large so that its first crop, ACQUIRE_SCALE x the nominal one, fits the
+# canvas; its second crop is a detector crop of that smaller face. Negatives stay at 2.6-4x.
+ACQUIRE_SCALE = (1.25, 2.0)
+ACQUIRE_SHRINK = 0.6
 SPLITS = {"train": 0, "val": 1}
 INFO_KEYS = ("yaw", "pitch", "roll", "eye_open_left", "eye_open_right", "jaw_open", "smile",
              "kind", "shift", "scale", "angle_err")
-KIND_TRACK, KIND_DETECT, KIND_NEGATIVE = 0, 1, 2
+KIND_TRACK, KIND_DETECT, KIND_NEGATIVE, KIND_ACQUIRE = 0, 1, 2, 3
 # The eye task (--task eyes): both eyes of a larger face, each cut with the runtime's eye crop
 # (facemocap.server.crop.crop_for_eye), jittered like the face model's eye points are off.
 EYE_SIZE = 32            # eye crop side in pixels
@@ -95,8 +103,9 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
     if kind == KIND_TRACK:
         shift, scale, angle_err = abs(rng.normal(0, 0.04)), np.exp(rng.normal(0, 0.06)), rng.normal(0, 6)
         return box_c + shift * box_side * unit, nominal * scale, eye_line_angle(pts) + angle_err, shift, scale, angle_err
-    if kind == KIND_DETECT:
-        shift, scale, angle_err = abs(rng.normal(0, 0.09)), np.exp(rng.uniform(-0.22, 0.22)), rng.normal(0, 12)
+    if kind in (KIND_DETECT, KIND_ACQUIRE):
+        lo, hi = (-0.22, 0.22) if kind == KIND_DETECT else np.log(ACQUIRE_SCALE)
+        shift, scale, angle_err = abs(rng.normal(0, 0.09)), np.exp(rng.uniform(lo, hi)), rng.normal(0, 12)
         return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
     what, angle_err = rng.integers(3), rng.normal(0, 20)
     if what == 0:     # far off: a crop of a plausible face size whose centre is away from this face
@@ -127,11 +136,12 @@ def photos_in(folder: str):
 
 def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop_scale: float = CROP_SCALE,
                  lookalike_fraction: float = LOOKALIKE_FRACTION, hand_fraction: float = HAND_FRACTION,
-                 photos: str | None = None, photo_fraction: float = PHOTO_FRACTION):
+                 photos: str | None = None, photo_fraction: float = PHOTO_FRACTION, acquire_fraction: float = 0.0):
     """CROPS_PER_RENDER samples from one render, fully determined by (seed, split, index), the shares
-    of negatives cut on a lookalike or a hand (the same faces whatever those shares are) and the
+    of negatives cut on a lookalike or a hand (the same faces whatever those shares are), the
     photos folder with its share (the same faces too; their crops move, since the backdrop's draws
-    no longer come from the render's stream)."""
+    no longer come from the render's stream) and the share of positive renders cut for acquisition
+    (ACQUIRE_SCALE; the same faces, smaller)."""
     from facemocap.synth import render, sample_face
     from facemocap.synth.backgrounds import photo_backdrop
     from facemocap.synth.occluders import draw_hand, draw_lookalike
@@ -148,6 +158,10 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         face_px = int(rng.integers(*FACE_PX))
         center = tuple(CANVAS / 2 + rng.normal(0, 4, 2))
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
+        # Its own stream, like the backdrop's: which renders are acquisitions leaves the face's draws alone.
+        if acquire_fraction and np.random.default_rng([seed, SPLITS[split], index, 2]).random() < acquire_fraction:
+            face_px = round(face_px * ACQUIRE_SHRINK)
+            kinds = [KIND_ACQUIRE, KIND_DETECT][:CROPS_PER_RENDER]
     # Its own stream: which render gets a photo, and the view, leave the face's draws alone.
     backdrop = photo_backdrop(CANVAS, CANVAS, np.random.default_rng([seed, SPLITS[split], index, 1]),
                               photos_in(photos), photo_fraction) if photos else None
@@ -334,6 +348,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="face task: a folder of face-free photos (python -m facemocap.tools.textures) for backgrounds")
     ap.add_argument("--photo-share", type=float, default=PHOTO_FRACTION,
                     help=f"face task, with --photos: share of renders on a photo (default {PHOTO_FRACTION})")
+    ap.add_argument("--acquire", type=float, default=0.0,
+                    help=f"face task: share of positive renders whose first crop is {ACQUIRE_SCALE[0]}-{ACQUIRE_SCALE[1]}x too large (default 0)")
     args = ap.parse_args(argv)
     eyes = args.task == "eyes"
     args.size = args.size or (EYE_SIZE if eyes else INPUT_SIZE)
@@ -355,13 +371,15 @@ def main(argv: list[str] | None = None) -> int:
             "negative_fraction": 0.0 if eyes else NEGATIVE_FRACTION, "crops_per_render": CROPS_PER_RENDER,
             "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
             "photo_fraction": args.photo_share if photos else 0.0, "photos": photos_digest if photos else None,
+            "acquire_fraction": 0.0 if eyes else args.acquire,
             "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
         # sets rendered before these options had none of them
-        before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0, "photo_fraction": 0.0, "photos": None}
+        before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0, "photo_fraction": 0.0, "photos": None,
+                  "acquire_fraction": 0.0}
         for key in ("input_size", "crop_scale", "seed", "shard", *before):
             if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
@@ -369,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
         options = {} if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands,
-                                   "photos": photos, "photo_fraction": args.photo_share}
+                                   "photos": photos, "photo_fraction": args.photo_share,
+                                   "acquire_fraction": args.acquire}
         render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0

@@ -26,7 +26,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from facemocap.server.crop import FLIP_68
-from facemocap.tools.render_dataset import INFO_KEYS
+from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE, KIND_DETECT
 
 # ----------------------------------------------------------------------------- config
 data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
@@ -349,8 +349,8 @@ def main(argv: list[str] | None = None) -> int:
     ckpt_path = out_dir / "ckpt.pt"
 
     def augmented(idx: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Training samples ``idx`` as the network sees them (``augment``; detector crops flagged)."""
-        detect = train["info"][idx, INFO_KEYS.index("kind")] == 1 if task == "face" else None
+        """Training samples ``idx`` as the network sees them (``augment``; detector and acquisition crops flagged)."""
+        detect = np.isin(train["info"][idx, INFO_KEYS.index("kind")], (KIND_DETECT, KIND_ACQUIRE)) if task == "face" else None
         return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
                        spec["flip"])
 
