@@ -146,7 +146,8 @@ def test_shutdown_sends_goaway():
         next(it)
     server.close()
     with pytest.raises(RpcError) as e:
-        next(it)
+        for _ in range(1000):     # frames already sent before the GOAWAY are still delivered (a loaded
+            next(it)              # machine leaves some in the socket), then the stream ends with it
     assert e.value.code == StatusCode.UNAVAILABLE and "shutting down" in e.value.message
     c.close()
 
