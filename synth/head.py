@@ -72,9 +72,10 @@ _BACK = _knots([(-1.45, 0.05), (-1.3, 0.6), (-1.0, 1.0), (-0.5, 1.18), (0.0, 1.1
 # and the upper lip 0.07-0.10 U (the first design had a crease there). One 3D photogrammetry subject
 # (Progress in Orthodontics 2013, 14:32) agrees on the subnasale: about 0.31 U in front of the outer
 # eye corners, the first design 0.23. The nasion, the inner lips and the mouth corners already matched
-# (within 0.03 U); the lower lip and the chin's underside did not and are _LOWER_MIDFACE's. Why it matters: a nose 0.08 U too shallow moves by
-# 0.08 sin(yaw) U less when the head turns, and on real turned faces the model put the nose and the
-# mouth's midline 5-10 % of the eye-corner distance towards frontal (docs/model.md, session 15).
+# (within 0.03 U); the lower lip and the chin's underside did not (see _LOWER_MIDFACE). Why it
+# matters: a nose 0.08 U too shallow moves by 0.08 sin(yaw) U less when the head turns, and on real
+# turned faces the model put the nose and the mouth's midline 5-10 % of the eye-corner distance
+# towards frontal (docs/model.md, session 15).
 _MIDFACE = np.array([(-0.02, 0.0, 0.15), (0.03, 0.026, 0.15), (0.11, 0.060, 0.15), (0.19, 0.085, 0.15),
                      (0.27, 0.105, 0.15), (0.36, 0.092, 0.15), (0.435, 0.047, 0.15), (0.48, 0.030, 0.225),
                      (0.52, 0.030, 0.225), (0.59, 0.095, 0.30), (0.69, 0.090, 0.30), (0.725, 0.060, 0.30),
