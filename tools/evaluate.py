@@ -262,6 +262,13 @@ def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | Non
     return s, details
 
 
+def _largest_offsets(offsets, n: int) -> str:
+    """The n points with the largest mean offset, as "point i x/y" in % of the eye-corner distance."""
+    off = np.asarray(offsets)
+    worst = np.argsort(-np.linalg.norm(off, axis=1))[:n]
+    return "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst)
+
+
 def format_score(s: Score, title: str) -> str:
     lines = [title,
              f"  faces {s.faces}, not found {s.not_found} (scored {NOT_FOUND_NME})",
@@ -269,23 +276,18 @@ def format_score(s: Score, title: str) -> str:
              f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
              "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
     if s.offset_free and not np.isnan(s.offset_free["all"]):
-        off = np.array(s.mean_offsets)
-        worst = np.argsort(-np.linalg.norm(off, axis=1))[:3]
         lines += ["  without each point's mean offset (systematic_offsets): "
                   + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
                   "  largest mean offsets (x along the eyes, y down the face, % of their distance): "
-                  + "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst)]
+                  + _largest_offsets(s.mean_offsets, 3)]
     if s.by_turn:
         lines.append("  by head turn (head_turn: nose tip off the eyes' midpoint), NME mean / without the bucket's "
                      "mean offsets: " + "  ".join(
                          f"{k} {v['faces']} faces {v['nme_mean'] * 100:.2f} / {v['offset_free'] * 100:.2f}%"
                          for k, v in s.by_turn.items() if v["faces"]))
-        for k, v in s.by_turn.items():
-            off = np.array(v["mean_offsets"])
-            if v["faces"] > v["not_found"] + 1:
-                worst = np.argsort(-np.linalg.norm(off, axis=1))[:4]
-                lines.append(f"    {k}: largest mean offsets (x towards the nose's side, y down, %): "
-                             + "  ".join(f"point {i} {off[i, 0] * 100:+.1f}/{off[i, 1] * 100:+.1f}" for i in worst))
+        lines += [f"    {k}: largest mean offsets (x towards the nose's side, y down, %): "
+                  + _largest_offsets(v["mean_offsets"], 4)
+                  for k, v in s.by_turn.items() if v["faces"] > v["not_found"] + 1]
     return "\n".join(lines)
 
 
