@@ -375,7 +375,7 @@ def evaluate_synthetic(val_dir: Path, model_path: Path | None = None, max_yaw: f
     The confidence is summarised on the positives and on the negatives (AUC of telling them apart).
     """
     from facemocap.server.landmarks import LandmarkModel
-    from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE
+    from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE, KIND_DETECT, KIND_TRACK
 
     shards = sorted(p for p in Path(val_dir).glob("shard_*.npz") if not p.name.endswith(".tmp.npz"))
     if not shards:
@@ -415,7 +415,7 @@ def evaluate_synthetic(val_dir: Path, model_path: Path | None = None, max_yaw: f
     regions = {k: float(np.mean([point_errors(a, b)[list(idx)].mean() for a, b in
                                  zip(pred[pos][frontal], points[pos][frontal])])) for k, idx in REGIONS.items()}
     return {"all": summary(errs), f"yaw<={max_yaw:g}": summary(errs[frontal]),
-            "tracker_crops": summary(errs[frontal & (kind == 0)]), "detector_crops": summary(errs[frontal & (kind == 1)]),
+            "tracker_crops": summary(errs[frontal & (kind == KIND_TRACK)]), "detector_crops": summary(errs[frontal & (kind == KIND_DETECT)]),
             **({"acquisition_crops": summary(errs[frontal & (kind == KIND_ACQUIRE)])} if (kind == KIND_ACQUIRE).any() else {}),
             f"regions_yaw<={max_yaw:g}": regions,
             "confidence": {"positives_median": float(np.median(score_[pos])), "negatives_median": float(np.median(neg)) if neg.size else None,

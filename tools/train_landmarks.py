@@ -26,7 +26,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from facemocap.server.crop import FLIP_68
-from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE, KIND_DETECT
+from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE, KIND_DETECT, KIND_TRACK
 
 # ----------------------------------------------------------------------------- config
 data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
@@ -294,8 +294,8 @@ def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face") -
                 "opening_corr": float(np.corrcoef(gap(pred), gap(val["points"]))[0, 1])}
     kind = val["info"][pos, INFO_KEYS.index("kind")]
     return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
-            "nme_track": float(errors[kind == 0].mean()) if (kind == 0).any() else float("nan"),
-            "nme_detect": float(errors[kind == 1].mean()) if (kind == 1).any() else float("nan"),
+            "nme_track": float(errors[kind == KIND_TRACK].mean()) if (kind == KIND_TRACK).any() else float("nan"),
+            "nme_detect": float(errors[kind == KIND_DETECT].mean()) if (kind == KIND_DETECT).any() else float("nan"),
             "conf_pos": float(conf[pos].mean()), "conf_neg": float(conf[~pos].mean()) if (~pos).any() else float("nan"),
             "conf_acc": float(((conf > 0.5) == pos).mean())}
 
