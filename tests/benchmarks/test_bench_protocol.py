@@ -122,20 +122,29 @@ from facemocap.client import AsyncClient, Subscription, run
 port, n, warmup, duration, mode, loop = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5], sys.argv[6]
 
 async def one(start, lat, stats):
-    end = start + duration * 1e9
+    # Each subscriber measures `duration` seconds from the later of `start` and its own first frame, so one that
+    # connected late on a loaded machine is measured as long as the others, not failed for a short window.
+    end = [None]
+
+    def take(f):                            # False once this subscriber's window is over
+        if f.t_received_ns < start:
+            return True
+        if end[0] is None:
+            end[0] = f.t_received_ns + duration * 1e9
+        if f.t_received_ns >= end[0]:
+            return False
+        lat.append(f.t_received_ns - f.t_published_ns)
+        return True
+
     async with AsyncClient(port=port, timeout=30) as c:
         if mode == "iterator":
             async for f in c.subscribe(stats=stats):
-                if f.t_received_ns >= end:
+                if not take(f):
                     return
-                if f.t_received_ns >= start:
-                    lat.append(f.t_received_ns - f.t_published_ns)
         else:
             def on_frame(f):
-                if f.t_received_ns >= end:
+                if not take(f):
                     listener.cancel()
-                elif f.t_received_ns >= start:
-                    lat.append(f.t_received_ns - f.t_published_ns)
             listener = await c.listen(on_frame, stats=stats)
             await listener.wait()
 
