@@ -177,3 +177,20 @@ def test_closed_vs_open_separation_auc():
     assert _separation(-peer, peer)["closed_vs_open_auc"] == 0.0             # ours inverted
     assert _separation(np.full(25, 0.3), peer)["closed_vs_open_auc"] == 0.5  # ours flat: chance
     assert _separation(peer, peer)["peer_closed_frames"] == 5
+
+
+def test_size_ratio_counts_faces_read_too_large():
+    rng = np.random.default_rng(3)
+    gts = [face(rng) for _ in range(4)]
+    centre = [g.mean(axis=0) for g in gts]
+    grown = [1.0, 1.1, 1.2, 1.3]     # read 1.2 and 1.3 times their size: 2 of the 3 found over 1.15
+    preds = [c + (g - c) * f for g, c, f in zip(gts, centre, grown)]
+    preds[0] = None
+    s = score(preds, gts)
+    assert s.too_large == pytest.approx(2 / 3)
+    assert s.size_ratio_median == pytest.approx(1.2)
+
+
+def test_scaled_box_grows_about_its_centre():
+    from facemocap.tools.evaluate import scaled_box
+    assert scaled_box((10, 20, 30, 60), 1.5) == (5.0, 10.0, 35.0, 70.0)

@@ -57,3 +57,12 @@ def test_eval_video_compares_with_the_peer(shared_data, placeholder, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["frames"] == 6 and out["peer_found"] == 6
     assert set(out["measures"]) == {"leftEyeWid", "rightEyeWid", "mouthWid", "mouthLen"}
+
+
+def test_gt_boxes_can_be_grown_and_only_gt_boxes(small_set, placeholder, capsys):
+    assert main(["eval", str(small_set), "--box-mode", "gt", "--box-scale", "1.6", "--model", str(placeholder),
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["box_scale"] == 1.6 and out["faces"] == 4 and out["size_ratio_median"] > 0
+    assert main(["eval", str(small_set), "--box-mode", "detect", "--box-scale", "1.6", "--model", str(placeholder)]) == 2
+    assert "box_scale is for gt boxes" in capsys.readouterr().err

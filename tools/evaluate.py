@@ -26,6 +26,13 @@ REGIONS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
 # eye corners' midpoint along their line, in their distance). Session 14's split: AFW has 162 / 118 /
 # 57 faces in these; the 57 turned ones carried 1.9 points of its mean.
 TURN_BUCKETS = {"frontal": (0.0, 0.1), "half": (0.1, 0.25), "turned": (0.25, float("inf"))}
+TOO_LARGE = 1.15
+
+
+def face_side(points: np.ndarray) -> float:
+    """The longer side of a point set's box (the size the crops are made from)."""
+    span = np.ptp(np.asarray(points, np.float64).reshape(-1, 2), axis=0)
+    return float(span.max())
 
 
 @dataclass
@@ -47,6 +54,11 @@ class Score:
     # found, each mirrored so its nose points the same way, so that offsets of left and right turns add
     # up: x > 0 is towards the side the nose points to).
     by_turn: dict[str, dict] = field(default_factory=dict)
+    # The faces found: median of read size / labelled size (each point box's longer side), and the
+    # share read more than TOO_LARGE times their size (session 17: real faces in too large a crop
+    # stay read too large through the re-crops; renders shrink back).
+    size_ratio_median: float = float("nan")
+    too_large: float = float("nan")
     per_face: list[float] = field(repr=False, default_factory=list)
 
     def as_dict(self, per_face: bool = False) -> dict:
@@ -134,11 +146,15 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     arr = np.array(nmes)
     found = [i for i, p in enumerate(preds) if p is not None]
     offsets, offset_free = systematic_offsets([preds[i] for i in found], [gts[i] for i in found])
+    ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
                  offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
-                 by_turn=score_by_turn(preds, gts, arr), per_face=[float(v) for v in arr])
+                 by_turn=score_by_turn(preds, gts, arr),
+                 size_ratio_median=float(np.median(ratios)) if found else float("nan"),
+                 too_large=float((ratios > TOO_LARGE).mean()) if found else float("nan"),
+                 per_face=[float(v) for v in arr])
 
 
 def score_by_turn(preds: list[np.ndarray | None], gts: list[np.ndarray], nmes: np.ndarray) -> dict[str, dict]:
@@ -233,15 +249,26 @@ def _points(result) -> np.ndarray | None:
     return None if result.points is None else np.asarray(result.points, np.float64).reshape(68, 2)
 
 
+def scaled_box(box, factor: float) -> tuple[float, float, float, float]:
+    """``box`` (x0, y0, x1, y1) grown by ``factor`` about its centre."""
+    x0, y0, x1, y1 = box
+    cx, cy, hw, hh = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) / 2 * factor, (y1 - y0) / 2 * factor
+    return cx - hw, cy - hh, cx + hw, cy + hh
+
+
 def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None,
-                 eyes: Path | bool = True) -> tuple[Score, list[dict]]:
+                 eyes: Path | bool = True, box_scale: float = 1.0) -> tuple[Score, list[dict]]:
     """Run the product's image -> landmarks path over a labelled set and score it.
 
     box_mode "detect": the product finds the face itself (cascade -> crop -> model).
-    box_mode "gt": the crop comes from the annotated face box (isolates the landmark model).
+    box_mode "gt": the crop comes from the annotated face box (isolates the landmark model), grown
+    ``box_scale`` times about its centre (e.g. 1.6, the still path's second first crop: how a crop too
+    large carries through the refinement shows in ``Score.too_large``).
     """
     if box_mode not in ("detect", "gt"):
         raise ValueError(f"box_mode must be 'detect' or 'gt', not {box_mode!r}")
+    if box_scale != 1.0 and (box_mode != "gt" or not 0.25 <= box_scale <= 4.0):
+        raise ValueError(f"box_scale is for gt boxes, 0.25 to 4; got {box_scale} with box mode {box_mode!r}")
     rows = read_set(set_dir)
     from facemocap.server.landmarks import LandmarkModel
     from facemocap.server.pipeline import landmarks_for_image
@@ -252,7 +279,7 @@ def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | Non
         image = cv2.imread(str(set_dir / row["image"]), cv2.IMREAD_COLOR)
         if image is None:
             raise FileNotFoundError(f"cannot read image {set_dir / row['image']}")
-        box = tuple(row["box"]) if box_mode == "gt" else None
+        box = scaled_box(row["box"], box_scale) if box_mode == "gt" else None
         pts = _points(landmarks_for_image(image, box=box, model=model))
         preds.append(pts)
         details.append({"id": row.get("id"), "found": pts is not None})
@@ -275,6 +302,9 @@ def format_score(s: Score, title: str) -> str:
              f"  NME mean {s.nme_mean * 100:.2f}%  median {s.nme_median * 100:.2f}%  "
              f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
              "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
+    if not np.isnan(s.too_large):
+        lines.append(f"  read size / labelled (faces found): median {s.size_ratio_median:.3f}, "
+                     f"over {TOO_LARGE:g}x {s.too_large * 100:.1f}%")
     if s.offset_free and not np.isnan(s.offset_free["all"]):
         lines += ["  without each point's mean offset (systematic_offsets): "
                   + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
