@@ -134,6 +134,11 @@ SEARCH_THRESHOLD = 0.9
 # in ``largest_face``, so they must end sure too: with SEARCH_THRESHOLD alone, the third crop of a
 # noise image passed (0.90).
 SEARCH_CANDIDATES = 3
+# A crop centred inside one already tried is skipped as the same face unless it is more than this much
+# larger (one SEARCH_SIZES step is 1.4x): a small crop on part of a face can fail where the crop around
+# the whole face would not (AFW 0204 was not found). Session 18, v0.16.0 on the five render sets of
+# SAME_FACE_AGREE below (detect NME mean summed): skip whatever the size 114.03, this 108.27.
+SEARCH_LARGER = 1.2
 # A candidate the model is at least this sure of counts as a face when a still photo's face is chosen
 # (``largest_face``). 0.99 from session 5 (300 held-out renders, model v0.4.0: 99% of acquired faces
 # score 0.9989 or more), where any value from 0.5 to 0.999 chose the same faces. Session 15, on
@@ -171,8 +176,9 @@ def search_faces(model: LandmarkModel, image: np.ndarray, refine: int = 2, mirro
         (cx, cy), side = crops[i]
         if confidences[i] < threshold or len(found) == limit:
             break
-        if any(abs(cx - tx) < ts / 2 and abs(cy - ty) < ts / 2 for (tx, ty), ts in tried):
-            continue                                 # a crop of a face already tried
+        if any(abs(cx - tx) < ts / 2 and abs(cy - ty) < ts / 2 and side <= SEARCH_LARGER * ts
+               for (tx, ty), ts in tried):
+            continue                                 # a crop of a face already tried (not one around it)
         tried.append(((cx, cy), side))
         results = list(passes(model, image, model.predict(image, (cx, cy), side, 0.0, mirror=mirror), refine, mirror, jitter))
         face_like = min(r.face_confidence for r in results) >= threshold   # every pass must stay face-like

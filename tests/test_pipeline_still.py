@@ -245,3 +245,36 @@ def test_held_out_hard_faces_are_turned_occluded_and_among_distractors():
     for (_, _, img, pts, _), (_, _, himg, hpts, _) in zip(plain, hard):
         assert hpts.shape == (68, 2) and np.isfinite(hpts).all()
         assert not np.array_equal(pts, hpts) and not np.array_equal(img, himg)
+
+
+def test_the_search_reads_a_larger_crop_around_a_part_of_a_face_it_tried():
+    """A small crop on part of a face scores high at first and fails its passes; the crop twice its size
+    at the same centre holds the whole face. It used to be skipped as "a face already tried" (AFW 0204)."""
+    from types import SimpleNamespace
+
+    from facemocap.server.landmarks import LandmarkResult
+    from facemocap.server.pipeline import SEARCH_SIZES, search_faces
+
+    image = np.zeros((400, 400, 3), np.uint8)
+    centre = np.array([210.0, 210.0])                  # on the grid of both the 0.7 and the 0.35 crops
+
+    class Stub:                                         # the whole face (a 0.7 crop) is sure; smaller crops fail
+        info = SimpleNamespace(crop_scale=1.0)
+
+        def face_confidences(self, image, crops):       # the part of the face looks best at first
+            def first(c, s):
+                if np.abs(np.array(c) - centre).max() > 1:
+                    return 0.1
+                return {140: 0.995, 280: 0.99}.get(round(s), 0.1)
+            return np.array([first(c, s) for c, s in crops])
+
+        def predict(self, image, center, size, angle, mirror=False):
+            half = size / 2
+            pts = np.array(center) + np.random.default_rng(0).uniform(-half, half, (68, 2))
+            pts[:2] = [np.array(center) - half, np.array(center) + half]     # the box is the crop
+            return LandmarkResult(pts.astype(np.float32), np.ones(68, np.float32),
+                                  0.99 if size > 0.6 * 400 else 0.5)
+
+    assert 0.7 in SEARCH_SIZES and 0.35 in SEARCH_SIZES
+    found = search_faces(Stub(), image)
+    assert len(found) == 1 and found[0][0].face_confidence == 0.99
