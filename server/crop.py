@@ -41,6 +41,12 @@ def box_of(points: np.ndarray) -> tuple[float, float, float, float]:
     return float(x0), float(y0), float(x1), float(y1)
 
 
+def face_side(points: np.ndarray) -> float:
+    """The longer side of a point set's tight box (the size crops are made from)."""
+    x0, y0, x1, y1 = box_of(points)
+    return max(x1 - x0, y1 - y0)
+
+
 def eye_line_angle(points68: np.ndarray) -> float:
     """Roll of the face in degrees from the outer eye corners (36, 45); rotating by it levels the eyes."""
     d = points68[45] - points68[36]

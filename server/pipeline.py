@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from facemocap.protocol.frame import Frame
-from facemocap.server.crop import box_of, crop_for_points
+from facemocap.server.crop import box_of, crop_for_points, face_side
 from facemocap.server.detect import CascadeDetector, Detection, DetectorOptions, crop_for_box
 from facemocap.server.features import FEATURE_NAMES, FeatureExtractor, FeatureOptions
 from facemocap.server.filters import DEFAULT_FILTER, make_filter
@@ -195,11 +195,6 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> float:
     return inter / union if union > 0 else 0.0
 
 
-def _side(points: np.ndarray) -> float:
-    x0, y0, x1, y1 = box_of(points)
-    return max(x1 - x0, y1 - y0)
-
-
 def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[LandmarkResult, tuple] | None:
     """A still photo's face among its candidates (result, box): of the faces the model is sure of
     (SURE_THRESHOLD) the largest wins, else the most confident candidate; None when there is none.
@@ -226,9 +221,9 @@ def largest_face(candidates: list[tuple[LandmarkResult, tuple]]) -> tuple[Landma
             faces.append([c])
         else:
             same.append(c)
-    readings = max(faces, key=lambda f: _side(f[0][0].points))
+    readings = max(faces, key=lambda f: face_side(f[0][0].points))
     best, box = readings[0]
-    agree = SAME_FACE_AGREE * _side(best.points)
+    agree = SAME_FACE_AGREE * face_side(best.points)
     return mean_reading([r for r, _ in readings if np.linalg.norm(r.points - best.points, axis=1).mean() <= agree],
                         best.face_confidence), box
 

@@ -29,12 +29,6 @@ TURN_BUCKETS = {"frontal": (0.0, 0.1), "half": (0.1, 0.25), "turned": (0.25, flo
 TOO_LARGE = 1.15
 
 
-def face_side(points: np.ndarray) -> float:
-    """The longer side of a point set's box (the size the crops are made from)."""
-    span = np.ptp(np.asarray(points, np.float64).reshape(-1, 2), axis=0)
-    return float(span.max())
-
-
 @dataclass
 class Score:
     """Summary of one evaluation (NME values are fractions: 0.05 = 5%)."""
@@ -146,6 +140,7 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     arr = np.array(nmes)
     found = [i for i, p in enumerate(preds) if p is not None]
     offsets, offset_free = systematic_offsets([preds[i] for i in found], [gts[i] for i in found])
+    from facemocap.server.crop import face_side
     ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
