@@ -30,7 +30,7 @@ from facemocap.tools.train_landmarks import MEAN, STD, Exported, LandmarkNet, ne
 MODELS = Path(__file__).resolve().parents[1] / "facemocap" / "models"
 DEFAULT_OUT = {"face": MODELS / "landmarks.onnx", "eyes": MODELS / "eyes.onnx"}
 ORDER = {"face": "ibug68", "eyes": "eye6"}   # eye6: 300-W points 36-41 (a right eye arrives mirrored)
-VERSION = "0.16.0"
+VERSION = "0.17.0"
 TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confidence
 
 
