@@ -24,13 +24,14 @@ import onnx.numpy_helper
 import onnxruntime as ort
 import torch
 
+from facemocap import __version__
 from facemocap.tools.render_dataset import manifest_digest
 from facemocap.tools.train_landmarks import MEAN, STD, Exported, LandmarkNet, net_from_state
 
 MODELS = Path(__file__).resolve().parents[1] / "facemocap" / "models"
 DEFAULT_OUT = {"face": MODELS / "landmarks.onnx", "eyes": MODELS / "eyes.onnx"}
 ORDER = {"face": "ibug68", "eyes": "eye6"}   # eye6: 300-W points 36-41 (a right eye arrives mirrored)
-VERSION = "0.17.0"
+VERSION = __version__   # a shipped model carries the version of the package it ships in
 TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confidence
 
 
