@@ -565,20 +565,18 @@ def chart_points(head: HeadShape, e: Expression) -> tuple[np.ndarray, np.ndarray
     return pts, wj
 
 
-def jaw_candidates(head: HeadShape, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
-    """For each of the 17 jaw points, n candidate (theta, y) on its section, ordered from the face
-    inward position outwards to the anatomical outline (theta = +-90 degrees)."""
+def jaw_candidates(head: HeadShape, n: int = 40, u=None) -> tuple[np.ndarray, np.ndarray]:
+    """For each jaw position u (default: the 17 points' indices), n candidate (theta, y) on its
+    section, ordered from the face inward position outwards to the anatomical outline (theta = +-90
+    degrees). A fractional u is a section between two points' sections, at the height between theirs."""
     ys = np.concatenate([_JAW_Y, _JAW_Y[:-1][::-1]]) * head.ident.face_length
     ys[8] = min(ys[8], head.y_bottom - 0.03)
-    sides = np.array([-1] * 8 + [0] + [1] * 8)
+    u = np.arange(17.0) if u is None else np.asarray(u, dtype=np.float64)
     s = np.linspace(0.0, 1.0, n)
-    theta = np.zeros((17, n))
-    yy = np.repeat(ys[:, None], n, axis=1)
-    for k in range(17):
-        if sides[k] == 0:
-            # Chin: down the midline, then under the jaw.
-            yy[k] = np.linspace(ys[k] - 0.12, head.y_bottom, n)
-            theta[k] = 0.0
-        else:
-            theta[k] = sides[k] * (np.radians(12) + s * (np.pi / 2 - np.radians(12)))
+    theta = np.sign(u - 8)[:, None] * (np.radians(12) + s * (np.pi / 2 - np.radians(12)))
+    yy = np.repeat(np.interp(u, np.arange(17), ys)[:, None], n, axis=1)
+    chin = u == 8
+    # Chin: down the midline, then under the jaw.
+    yy[chin] = np.linspace(ys[8] - 0.12, head.y_bottom, n)
+    theta[chin] = 0.0
     return theta, yy

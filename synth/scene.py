@@ -113,29 +113,75 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     w = head.jaw_weight(x, chart[idx, 1])
     w[fixed] = wj[idx][fixed]
     pts[idx] = head.deform(p, x, chart[idx, 1], e, w)
-    # Jaw: landmark marching along each point's candidate curve, on the lean head (a full face's jowls
-    # and double chin lie outside the jaw line; see head.FULL_JOWL).
-    jaw = head.lean()
-    th, yy = jaw_candidates(jaw)
+    # Jaw: on the lean head (a full face's jowls and double chin lie outside the jaw line; see
+    # head.FULL_JOWL), each point at its place along the visible contour.
+    pts[:17] = jaw_on_contour(head.lean(), e, cam_pos)
+    return pts
+
+
+# Sections marched per jaw interval to trace the visible contour (jaw_on_contour).
+JAW_CONTOUR_STEPS = 4
+
+
+def _jaw_surface(head: HeadShape, e: Expression, th: np.ndarray, yy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points and outward normals (K, n, 3) of the surface along K candidate curves (th, yy: (K, n),
+    from jaw_candidates)."""
     d = 1e-3
-    p0, pt, py = _surface(jaw, e, np.stack([th, th + d, th]), np.stack([yy, yy, yy + d]))
+    p0, pt, py = _surface(head, e, np.stack([th, th + d, th]), np.stack([yy, yy, yy + d]))
     n = np.cross(py - p0, pt - p0)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     # The chin curve runs along y, so its cross product flips with theta's sign at 0: orient outward.
     out = p0 - np.array([0.0, 0.2, 0.1])
-    n = np.where((np.sum(n * out, axis=-1) < 0)[..., None], -n, n)
-    facing = np.sum(n * (cam_pos - p0), axis=-1)
-    # The outline is where the surface turns away for the last time walking outwards (a bump such as
-    # the cheekbone can hide a strip behind it, but the surface beyond it is still in view).
-    for k in range(17):
-        f = facing[k]
-        turns = np.flatnonzero((f[:-1] > 0) & (f[1:] <= 0))
-        if f[-1] > 0 or len(turns) == 0:
-            pts[k] = p0[k, -1] if f[-1] > 0 else p0[k, 0]
-        else:
-            i = turns[-1] + 1
-            a = f[i - 1] / (f[i - 1] - f[i])
-            pts[k] = p0[k, i - 1] * (1 - a) + p0[k, i] * a
+    return p0, np.where((np.sum(n * out, axis=-1) < 0)[..., None], -n, n)
+
+
+def _march(p0: np.ndarray, n: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
+    """(K, 3): on each candidate curve (_jaw_surface), where the surface turns away from the camera
+    for the last time walking outwards (the visible silhouette; a bump such as the cheekbone can hide
+    a strip behind it, but the surface beyond it is still in view), or the anatomical outline where
+    it never turns away (the near side of a turned face)."""
+    f = np.sum(n * (cam_pos - p0), axis=-1)
+    turns = (f[:, :-1] > 0) & (f[:, 1:] <= 0)
+    rows = np.arange(len(f))
+    i = np.clip(f.shape[1] - 1 - np.argmax(turns[:, ::-1], axis=1), 1, None)    # after the last turn
+    a = (f[rows, i - 1] / np.where(turns.any(axis=1), f[rows, i - 1] - f[rows, i], 1.0))[:, None]
+    pts = p0[rows, i - 1] * (1 - a) + p0[rows, i] * a
+    never = (f[:, -1] > 0) | ~turns.any(axis=1)
+    return np.where(never[:, None], np.where((f[:, -1] > 0)[:, None], p0[:, -1], p0[:, 0]), pts)
+
+
+def _view_plane(p: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
+    """Points as a pinhole camera at cam_pos looking at the head's pivot sees them (up to roll and scale)."""
+    v = PIVOT - cam_pos
+    v = v / np.linalg.norm(v)
+    a = np.cross(v, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(v, a)
+    c = p - cam_pos
+    return np.stack([c @ a, c @ b], axis=-1) / (c @ v)[:, None]
+
+
+def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndarray:
+    """(17, 3) jaw points as 300-W places them: semi-landmarks that keep their place along the visible
+    contour. Each point's section (jaw_candidates) gives it a height, which is right for the face seen
+    frontally; seen turned, the silhouette side runs more steeply from chin to temple and the near side
+    grows a long lower border, and a point kept at its height would slide along the outline (session
+    20: AFW's turned faces' labels sit up to 0.2 U higher than fixed heights on the silhouette side). So
+    the contour is traced on dense sections, once from cam_pos and once from straight in front at the
+    same distance, and each point goes where, along the contour from the jaw's end to the chin (point
+    0 or 16 to 8, in the image), it lies in the frontal view."""
+    u = np.linspace(0.0, 16.0, 16 * JAW_CONTOUR_STEPS + 1)
+    surface = _jaw_surface(head, e, *jaw_candidates(head, u=u))
+    front = PIVOT - np.array([0.0, 0.0, np.linalg.norm(cam_pos - PIVOT)])
+    contour, contour_front = (_march(*surface, c) for c in (cam_pos, front))
+    pts = np.zeros((17, 3))
+    for half in (slice(0, 8 * JAW_CONTOUR_STEPS + 1), slice(8 * JAW_CONTOUR_STEPS, None)):
+        arc, arc_front = (np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(_view_plane(c[half], v), axis=0), axis=1))])
+                          for c, v in ((contour, cam_pos), (contour_front, front)))
+        knots = np.arange(0, len(arc), JAW_CONTOUR_STEPS)          # the 17 points' own sections
+        place = arc_front[knots] / max(arc_front[-1], 1e-9) * arc[-1]
+        idx = np.round(u[half][knots]).astype(int)
+        pts[idx] = np.stack([np.interp(place, arc, contour[half][:, k]) for k in range(3)], axis=1)
     return pts
 
 

@@ -424,3 +424,32 @@ def test_the_inner_corner_of_each_eye_is_pink_tissue_not_white():
         b1, g1, r1 = patch(img1, 0.93)
         assert r1 / g1 > r0 / g0 + 0.2 and g1 < g0 - 25     # white -> pink near the inner corner
         assert np.array_equal(patch(img0, 0.2), patch(img1, 0.2))   # the outer white untouched
+
+
+def test_jaw_points_keep_their_place_along_the_visible_contour():
+    """300-W's jaw points are semi-landmarks: a turned face's points lie where, along the visible contour
+    from the jaw's end to the chin, they lie in the frontal view (session 20; AFW's turned faces had
+    their silhouette-side labels up to 0.2 eye-corner distances above a fixed-height march). Frontal
+    labels are the fixed-height march's; at 40 degrees of yaw the silhouette side's mid-chain points
+    sit higher than it, the near side's lower."""
+    from facemocap.synth.head import HeadShape, jaw_candidates
+    from facemocap.synth.scene import _camera, _jaw_surface, _march
+
+    rng = np.random.default_rng(7)
+    lift, drop = [], []
+    for _ in range(12):
+        p = sample_face(rng)
+        p = replace(p, yaw=0.0, pitch=0.0, roll=0.0)
+        lean = HeadShape(p.identity).lean()
+        fixed = lambda cam: cam.project(_march(*_jaw_surface(lean, p.expression, *jaw_candidates(lean)), cam.position))
+        cam = _camera(p)
+        np.testing.assert_allclose(_labels(p)[:17], fixed(cam), atol=1e-9)
+        t = replace(p, yaw=40.0)
+        cam = _camera(t)
+        q, old = _labels(t), fixed(cam)
+        iod = np.linalg.norm(q[45] - q[36])
+        far = slice(11, 14) if q[30, 0] > (q[36, 0] + q[45, 0]) / 2 else slice(3, 6)
+        near = slice(3, 7) if far.start == 11 else slice(10, 14)
+        lift.append((old[far, 1] - q[far, 1]).mean() / iod)      # image y grows downwards
+        drop.append((q[near, 1] - old[near, 1]).mean() / iod)
+    assert np.mean(lift) > 0.08 and np.mean(drop) > 0.02
