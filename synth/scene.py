@@ -119,8 +119,10 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     return pts
 
 
-# Sections marched per jaw interval to trace the visible contour (jaw_on_contour).
-JAW_CONTOUR_STEPS = 4
+# Sections marched per jaw interval to trace the visible contour (jaw_on_contour). The labels converge
+# with it (_outline_arc): the 90th-percentile face's worst point moves 0.5 % of U from 32 to 128, 1.2 %
+# from 16 to 256, 4.7 % from 4 (session 20's) to 32, where the outline turns fast near the chin.
+JAW_CONTOUR_STEPS = 32
 
 
 def _jaw_surface(head: HeadShape, e: Expression, th: np.ndarray, yy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -161,6 +163,19 @@ def _view_plane(p: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
     return np.stack([c @ a, c @ b], axis=-1) / (c @ v)[:, None]
 
 
+def _outline_arc(q: np.ndarray) -> np.ndarray:
+    """(m,) distance along the outline of a traced contour q (m, 2), in trace order. The trace has
+    spurs and notches where the silhouette switches from one fold to another (a cheek, the chin, the
+    jaw's underside), and their summed length grows with the sections traced: measured along the trace
+    itself, 32 vs 128 sections per interval moved a tenth of the faces' points by over 3.6 % of U
+    (session 21). Measured along the trace's convex hull -- the rubber band the eye follows round a
+    jaw -- the distance converges (0.5 %); a sample inside the hull takes the distance of its place
+    between the hull corners either side of it, so a frontal view's knots stay where they are."""
+    corners = np.union1d(cv2.convexHull(q.astype(np.float32), returnPoints=False).ravel(), [0, len(q) - 1])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q[corners], axis=0), axis=1))])
+    return np.interp(np.arange(len(q)), corners, arc)
+
+
 def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndarray:
     """(17, 3) jaw points as 300-W places them: semi-landmarks that keep their place along the visible
     contour. Each point's section (jaw_candidates) gives it a height, which is right for the face seen
@@ -174,10 +189,10 @@ def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.nd
     surface = _jaw_surface(head, e, *jaw_candidates(head, u=u))
     front = PIVOT - np.array([0.0, 0.0, np.linalg.norm(cam_pos - PIVOT)])
     contour, contour_front = (_march(*surface, c) for c in (cam_pos, front))
+    along, along_front = (_outline_arc(_view_plane(c, v)) for c, v in ((contour, cam_pos), (contour_front, front)))
     pts = np.zeros((17, 3))
     for half in (slice(0, 8 * JAW_CONTOUR_STEPS + 1), slice(8 * JAW_CONTOUR_STEPS, None)):
-        arc, arc_front = (np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(_view_plane(c[half], v), axis=0), axis=1))])
-                          for c, v in ((contour, cam_pos), (contour_front, front)))
+        arc, arc_front = (np.abs(a[half] - a[half][0]) for a in (along, along_front))
         knots = np.arange(0, len(arc), JAW_CONTOUR_STEPS)          # the 17 points' own sections
         place = arc_front[knots] / max(arc_front[-1], 1e-9) * arc[-1]
         idx = np.round(u[half][knots]).astype(int)

@@ -426,6 +426,26 @@ def test_the_inner_corner_of_each_eye_is_pink_tissue_not_white():
         assert np.array_equal(patch(img0, 0.2), patch(img1, 0.2))   # the outer white untouched
 
 
+def test_jaw_labels_converge_as_the_contour_is_traced_finer(monkeypatch):
+    """The jaw labels must barely depend on how finely the contour is traced: on held-out faces whose
+    turned or pitched outlines have spurs where the silhouette switches folds (synth-eval-v20's 25, 50,
+    67, 88: the worst of 100 for session 20's labels), four times the sections moves no jaw point more
+    than 10 % of the image's eye-corner distance (measured: 2.4, 4.4, 0.2, 9.1 %). With distance
+    measured along the trace itself (session 20) the worst moved 43 % at 32 vs 128 sections."""
+    from facemocap.synth import scene
+
+    steps = scene.JAW_CONTOUR_STEPS
+    worst = []
+    for i in (25, 50, 67, 88):
+        p = sample_face(np.random.default_rng([8000009, i]))
+        monkeypatch.setattr(scene, "JAW_CONTOUR_STEPS", steps)
+        q = _labels(p)
+        monkeypatch.setattr(scene, "JAW_CONTOUR_STEPS", 4 * steps)
+        fine = _labels(p)
+        worst.append(np.linalg.norm(q[:17] - fine[:17], axis=1).max() / np.linalg.norm(q[45] - q[36]))
+    assert max(worst) < 0.10, np.round(worst, 3)
+
+
 def test_jaw_points_keep_their_place_along_the_visible_contour():
     """300-W's jaw points are semi-landmarks: a turned face's points lie where, along the visible contour
     from the jaw's end to the chin, they lie in the frontal view (session 20; AFW's turned faces had
