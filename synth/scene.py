@@ -119,10 +119,13 @@ def landmarks_3d(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndar
     return pts
 
 
-# Sections marched per jaw interval to trace the visible contour (jaw_on_contour). The labels converge
-# with it (_outline_arc): the 90th-percentile face's worst point moves 0.5 % of U from 32 to 128, 1.2 %
-# from 16 to 256, 4.7 % from 4 (session 20's) to 32, where the outline turns fast near the chin.
-JAW_CONTOUR_STEPS = 32
+# The visible contour's trace (jaw_on_contour): sections per jaw interval, candidates per section. The
+# labels converge with them (_outline_arc): against 128 x 40, 16 x 20 moves the 90th-percentile face's
+# worst point 2.1 % of U (99th 4.6 %) for 10 ms a render; 32 x 40 0.5 % (3.9 %) for 31 ms, which
+# halved render_dataset's throughput; 4 x 40 (session 20's) 4.7 % (19 %), where the outline turns fast
+# near the chin.
+JAW_CONTOUR_STEPS = 16
+JAW_CONTOUR_CANDIDATES = 20
 
 
 def _jaw_surface(head: HeadShape, e: Expression, th: np.ndarray, yy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +172,7 @@ def _outline_arc(q: np.ndarray) -> np.ndarray:
     jaw's underside), and their summed length grows with the sections traced: measured along the trace
     itself, 32 vs 128 sections per interval moved a tenth of the faces' points by over 3.6 % of U
     (session 21). Measured along the trace's convex hull -- the rubber band the eye follows round a
-    jaw -- the distance converges (0.5 %); a sample inside the hull takes the distance of its place
+    jaw -- the distance converges (0.5 % at 32 sections); a sample inside the hull takes the distance of its place
     between the hull corners either side of it, so a frontal view's knots stay where they are."""
     corners = np.union1d(cv2.convexHull(q.astype(np.float32), returnPoints=False).ravel(), [0, len(q) - 1])
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q[corners], axis=0), axis=1))])
@@ -186,7 +189,7 @@ def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.nd
     same distance, and each point goes where, along the contour from the jaw's end to the chin (point
     0 or 16 to 8, in the image), it lies in the frontal view."""
     u = np.linspace(0.0, 16.0, 16 * JAW_CONTOUR_STEPS + 1)
-    surface = _jaw_surface(head, e, *jaw_candidates(head, u=u))
+    surface = _jaw_surface(head, e, *jaw_candidates(head, JAW_CONTOUR_CANDIDATES, u=u))
     front = PIVOT - np.array([0.0, 0.0, np.linalg.norm(cam_pos - PIVOT)])
     contour, contour_front = (_march(*surface, c) for c in (cam_pos, front))
     along, along_front = (_outline_arc(_view_plane(c, v)) for c, v in ((contour, cam_pos), (contour_front, front)))

@@ -430,8 +430,8 @@ def test_jaw_labels_converge_as_the_contour_is_traced_finer(monkeypatch):
     """The jaw labels must barely depend on how finely the contour is traced: on held-out faces whose
     turned or pitched outlines have spurs where the silhouette switches folds (synth-eval-v20's 25, 50,
     67, 88: the worst of 100 for session 20's labels), four times the sections moves no jaw point more
-    than 10 % of the image's eye-corner distance (measured: 2.4, 4.4, 0.2, 9.1 %). With distance
-    measured along the trace itself (session 20) the worst moved 43 % at 32 vs 128 sections."""
+    than 10 % of the image's eye-corner distance (measured: 5.3, 2.7, 5.6, 2.3 %). With distance
+    measured along the trace itself (session 20's code, 4 vs 16 sections) the worst moved 40 %."""
     from facemocap.synth import scene
 
     steps = scene.JAW_CONTOUR_STEPS
@@ -453,7 +453,7 @@ def test_jaw_points_keep_their_place_along_the_visible_contour():
     labels are the fixed-height march's; at 40 degrees of yaw the silhouette side's mid-chain points
     sit higher than it, the near side's lower."""
     from facemocap.synth.head import HeadShape, jaw_candidates
-    from facemocap.synth.scene import _camera, _jaw_surface, _march
+    from facemocap.synth.scene import JAW_CONTOUR_CANDIDATES, _camera, _jaw_surface, _march
 
     rng = np.random.default_rng(7)
     lift, drop = [], []
@@ -461,7 +461,8 @@ def test_jaw_points_keep_their_place_along_the_visible_contour():
         p = sample_face(rng)
         p = replace(p, yaw=0.0, pitch=0.0, roll=0.0)
         lean = HeadShape(p.identity).lean()
-        fixed = lambda cam: cam.project(_march(*_jaw_surface(lean, p.expression, *jaw_candidates(lean)), cam.position))
+        fixed = lambda cam: cam.project(_march(*_jaw_surface(lean, p.expression, *jaw_candidates(lean, JAW_CONTOUR_CANDIDATES)),
+                                                   cam.position))
         cam = _camera(p)
         np.testing.assert_allclose(_labels(p)[:17], fixed(cam), atol=1e-9)
         t = replace(p, yaw=40.0)
