@@ -172,8 +172,8 @@ def _outline_arc(q: np.ndarray) -> np.ndarray:
     jaw's underside), and their summed length grows with the sections traced: measured along the trace
     itself, 32 vs 128 sections per interval moved a tenth of the faces' points by over 3.6 % of U
     (session 21). Measured along the trace's convex hull -- the rubber band the eye follows round a
-    jaw -- the distance converges (0.5 % at 32 sections); a sample inside the hull takes the distance of its place
-    between the hull corners either side of it, so a frontal view's knots stay where they are."""
+    jaw -- the distance converges (0.5 % at 32 sections); a sample inside the hull takes the distance
+    of its place between the hull corners either side of it, so a frontal view's knots stay put."""
     corners = np.union1d(cv2.convexHull(q.astype(np.float32), returnPoints=False).ravel(), [0, len(q) - 1])
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q[corners], axis=0), axis=1))])
     return np.interp(np.arange(len(q)), corners, arc)
