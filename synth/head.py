@@ -565,7 +565,7 @@ def chart_points(head: HeadShape, e: Expression) -> tuple[np.ndarray, np.ndarray
     return pts, wj
 
 
-def jaw_candidates(head: HeadShape, n: int = 40, u=None) -> tuple[np.ndarray, np.ndarray]:
+def jaw_candidates(head: HeadShape, n: int, u=None) -> tuple[np.ndarray, np.ndarray]:
     """For each jaw position u (default: the 17 points' indices), n candidate (theta, y) on its
     section, ordered from the face inward position outwards to the anatomical outline (theta = +-90
     degrees). A fractional u is a section between two points' sections, at the height between theirs."""

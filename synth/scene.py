@@ -195,7 +195,7 @@ def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.nd
     along, along_front = (_outline_arc(_view_plane(c, v)) for c, v in ((contour, cam_pos), (contour_front, front)))
     pts = np.zeros((17, 3))
     for half in (slice(0, 8 * JAW_CONTOUR_STEPS + 1), slice(8 * JAW_CONTOUR_STEPS, None)):
-        arc, arc_front = (np.abs(a[half] - a[half][0]) for a in (along, along_front))
+        arc, arc_front = (a[half] - a[half][0] for a in (along, along_front))   # along is non-decreasing
         knots = np.arange(0, len(arc), JAW_CONTOUR_STEPS)          # the 17 points' own sections
         place = arc_front[knots] / max(arc_front[-1], 1e-9) * arc[-1]
         idx = np.round(u[half][knots]).astype(int)
