@@ -147,7 +147,7 @@ class FeatureExtractor:
         self._collect_target = 0
         self._since_refresh = 0
         self._closed = {"L": False, "R": False}
-        self._episode: dict | None = None    # an eye-closure episode: {"start", "both", "done"}
+        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "frames", "other_open"}
         self._t = 0.0
 
     # -- calibration --------------------------------------------------------------------------------
@@ -238,7 +238,11 @@ class FeatureExtractor:
 
     def _eye_events(self, blink_left: float, blink_right: float) -> list[str]:
         """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed,
-        'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other stayed open."""
+        'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other read open (eyeBlink
+        below ``open_at``) on most of the episode's frames and never closed.
+
+        "Most", not "every": one frame of the open eye a hair over ``open_at`` used to cancel a wink,
+        so a few hundredths of landmark noise decided whether a wink was reported at all."""
         o = self.options
         for side, v in (("L", blink_left), ("R", blink_right)):
             if self._closed[side] and v < o.open_at:
@@ -251,16 +255,19 @@ class FeatureExtractor:
             self._episode = None
             return events
         if self._episode is None:
-            self._episode = {"start": self._t, "done": False, "other_open": True}
+            self._episode = {"start": self._t, "done": False, "frames": 0, "other_open": 0}
         ep = self._episode
         if closed_l and closed_r:
             if not ep["done"]:
                 events.append("blink")
             ep["done"] = True
             return events
+        if ep["done"]:
+            return events
         other = blink_right if closed_l else blink_left
-        ep["other_open"] = ep["other_open"] and other < o.open_at
-        if not ep["done"] and ep["other_open"] and self._t - ep["start"] >= o.wink_min_s - 1e-9:
+        ep["frames"] += 1
+        ep["other_open"] += other < o.open_at
+        if self._t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
             events.append("wink_left" if closed_l else "wink_right")
             ep["done"] = True
         return events

@@ -6,6 +6,7 @@
     python -m facemocap.server.measure detect-profile     # the profile fallback: hit rate by yaw, box mapping
     python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
+    python -m facemocap.server.measure events             # blink/wink events: labelled real clips, synthetic face
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
 
@@ -341,6 +342,20 @@ def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 TRUTH_EVENT_NAMES = {"blink": "blink", "wink_left": "wink_right", "wink_right": "wink_left"}
 
 
+def match_events(episodes, found, slack: int = 3) -> int:
+    """How many true episodes ``(name, first, last)`` a found event ``(name, frame)`` matches: the same
+    kind, fired within the episode or ``slack`` frames around it, at most one event per episode. A found
+    event that matches nothing (a wrong kind included) is a false event."""
+    matched, used = 0, set()
+    for name, a, b in episodes:
+        for k, (e, i) in enumerate(found):
+            if k not in used and e == name and a - slack <= i <= b + slack:
+                matched += 1
+                used.add(k)
+                break
+    return matched
+
+
 def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) -> dict:
     """Landmark error (px and NME), pose error (deg) and blink/wink detection against the truth.
     ``truth_points``: feed the true landmarks to filter/pose/features instead of the model's (the floor
@@ -372,8 +387,7 @@ def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) ->
             if truth.get(name):
                 events_true.append((TRUTH_EVENT_NAMES[name], i))
         events_found += [(e, i) for e in f.events]
-    # Truth episodes: runs of frames flagged blink / wink_*; a found event matches an episode of the
-    # same kind if it fires within the episode or 3 frames around it.
+    # Truth episodes: runs of frames flagged blink / wink_*.
     episodes = []
     for name in ("blink", "wink_left", "wink_right"):
         idx = sorted(i for n, i in events_true if n == name)
@@ -382,13 +396,7 @@ def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) ->
                 episodes[-1][2] = i
             else:
                 episodes.append([name, i, i])
-    matched, used = 0, set()
-    for name, a, b in episodes:
-        for k, (e, i) in enumerate(events_found):
-            if k not in used and e == name and a - 3 <= i <= b + 3:
-                matched += 1
-                used.add(k)
-                break
+    matched = match_events(episodes, events_found)
     ypr = np.array(ypr_err) if ypr_err else np.zeros((1, 3))
     return {
         "frames": frames, "face_rate": round(faces / frames, 4),
@@ -425,6 +433,51 @@ def cmd_synthetic(args) -> None:
                           **report}))
 
 
+# --- blink and wink events on real clips -----------------------------------------------------------
+# Eye-closure episodes of the three reference clips, labelled by eye from contact sheets of every
+# frame's eye band (session 22): (event, first frame, last frame). Names follow ARKit: wink_left is the
+# face's left eye, the image's right in these unmirrored clips. d3's closures from 56 and from 210 last
+# seconds (eyes shut, then looking down with the lids at most a slit) and are one blink each.
+CLIP_EVENTS = {
+    "d3": [("wink_left", 5, 21), ("wink_right", 31, 52), ("blink", 56, 164), ("blink", 210, 273)],
+    "d18": [("blink", 93, 98), ("blink", 185, 188)],
+    "WDA_AlexandriaOcasioCortez_000": [("blink", a, b) for a, b in ((9, 12), (25, 27), (34, 36), (56, 58), (80, 82),
+                                                                     (96, 98), (110, 111), (129, 130), (150, 151),
+                                                                     (177, 178))],
+}
+
+
+def clip_events_report(pipeline, frames, fps: float, episodes) -> dict:
+    """The live pipeline's blink/wink events on a clip against labelled episodes."""
+    found = []
+    for i, image in enumerate(frames):
+        found += [(e, i) for e in pipeline.process(image, int(i * 1e9 / fps)).events]
+    matched = match_events(episodes, found)
+    return {"episodes": len(episodes), "detected_events": len(found), "matched": matched,
+            "false_events": len(found) - matched, "events": [f"{e}@{i}" for e, i in found]}
+
+
+def cmd_events(args) -> None:
+    """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults)."""
+    import cv2
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    from facemocap.synth import SyntheticFace
+    for name, episodes in CLIP_EVENTS.items():
+        path = SHARED_VIDEOS / f"{name}.mp4"
+        if not path.is_file():
+            print(json.dumps({"clip": name, "error": "not found"}))
+            continue
+        cap = cv2.VideoCapture(str(path))
+        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+        cap.release()
+        pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
+        print(json.dumps({"clip": name, **clip_events_report(pipeline, _frames(path), fps, episodes)}))
+    face = SyntheticFace(width=640, height=480, fps=30, seed=0)
+    report = synthetic_report(Pipeline(PipelineOptions(threads=1, model_path=args.model)), face, face.frames)
+    print(json.dumps({"clip": "synthetic", **{k: report[k] for k in (
+        "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}))
+
+
 # --- entry -----------------------------------------------------------------------------------------
 
 def main(argv: list[str] | None = None) -> int:
@@ -454,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(func=cmd_pipeline)
     p = sub.add_parser("clips")
     p.set_defaults(func=cmd_clips)
+    p = sub.add_parser("events")
+    p.set_defaults(func=cmd_events)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--loops", type=int, default=1)

@@ -129,6 +129,22 @@ def test_wink_needs_the_other_eye_open_and_a_minimum_duration():
     assert run_eyes(fx, [(1, 1), (0.0, 1.0), (1, 1), (1, 1)], t0=4) == []     # a twitch, not a wink
 
 
+def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
+    fx = FeatureExtractor()
+    warm(fx)
+    # openness 0.7 is eyeBlink 0.43: above open_at, below close_at (a reading, not a closure)
+    seq = [(1, 1)] + [(0.0, 1.0)] * 2 + [(0.0, 0.7)] + [(0.0, 1.0)] * 3 + [(1, 1)] * 3
+    assert run_eyes(fx, seq) == ["wink_left"]
+
+
+def test_a_half_shut_other_eye_makes_no_wink():
+    fx = FeatureExtractor()
+    warm(fx)
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 6 + [(1, 1)] * 3) == []
+    # ... nor does an other eye that reads open on only half the frames
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=3) == []
+
+
 def test_hysteresis_ignores_flicker_around_one_threshold():
     fx = FeatureExtractor()
     warm(fx)

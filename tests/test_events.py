@@ -1,0 +1,42 @@
+"""Blink and wink events end to end: the matching rule, the demo's synthetic face, a labelled real clip."""
+
+from __future__ import annotations
+
+import pytest
+
+from facemocap.server.measure import CLIP_EVENTS, clip_events_report, match_events, synthetic_report
+from facemocap.server.pipeline import Pipeline, PipelineOptions
+
+
+def test_an_event_matches_one_episode_of_its_kind_near_it():
+    episodes = [("blink", 10, 12), ("wink_left", 40, 50)]
+    assert match_events(episodes, [("blink", 7), ("wink_left", 53)]) == 2       # 3 frames of slack each side
+    assert match_events(episodes, [("blink", 6), ("wink_left", 54)]) == 0       # 4 frames off
+    assert match_events(episodes, [("wink_right", 11), ("blink", 45)]) == 0     # wrong kinds
+    assert match_events(episodes, [("blink", 10), ("blink", 11)]) == 1          # one event per episode
+
+
+@pytest.mark.slow
+def test_the_demo_face_reports_every_blink_and_wink_and_nothing_else():
+    # The daemon's default source as the quick start shows it (640x480, 30 fps, seed 0): 3 blinks and
+    # 2 winks a loop. A renderer change once made the shipped model miss one of the winks unnoticed.
+    from facemocap.synth import SyntheticFace
+    face = SyntheticFace(width=640, height=480, fps=30, seed=0)
+    report = synthetic_report(Pipeline(PipelineOptions(threads=1)), face, face.frames)
+    assert report["true_eye_episodes"] == 5
+    assert (report["matched"], report["false_events"]) == (5, 0), report["events"]
+
+
+@pytest.mark.slow
+@pytest.mark.shared
+def test_every_blink_of_a_real_clip_is_reported_once(shared_data):
+    # WDA: ten blinks labelled by eye (CLIP_EVENTS), a frontal face at 25 fps.
+    import cv2
+    from facemocap.server.measure import _frames
+    name = "WDA_AlexandriaOcasioCortez_000"
+    path = shared_data / "videos" / f"{name}.mp4"
+    cap = cv2.VideoCapture(str(path))
+    fps = cap.get(cv2.CAP_PROP_FPS)
+    cap.release()
+    report = clip_events_report(Pipeline(PipelineOptions(threads=1)), _frames(path), fps, CLIP_EVENTS[name])
+    assert (report["matched"], report["false_events"]) == (10, 0), report["events"]
