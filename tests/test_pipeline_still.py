@@ -125,6 +125,17 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
         assert landmarks_for_image(blank, model=packaged).points is None
 
 
+def test_no_face_is_found_in_noise_or_flat_images(packaged):
+    # One noise image (above) was passed by luck: session 22's candidates J and J2 found a "face" in
+    # 12 and 13 of these 20, the shipped model in none. The tracker and the still path both trust the
+    # model's confidence to say "no face".
+    from facemocap.server.pipeline import search_faces
+    rng = np.random.default_rng(1)
+    found = [k for k in range(20) if search_faces(packaged, rng.integers(0, 256, (240, 320, 3), dtype=np.uint8))]
+    assert found == []
+    assert not any(search_faces(packaged, np.full((240, 320, 3), v, np.uint8)) for v in (0, 40, 127, 200, 255))
+
+
 class OneBox:
     """A stand-in detector that reports one fixed candidate, confirmed or not."""
 
