@@ -57,6 +57,23 @@ def test_augment_keeps_labels_on_the_image():
     assert hits >= n - 4                      # an occluding patch may hide the odd dot
 
 
+def test_noise_negatives_replace_only_negative_crops(monkeypatch):
+    from facemocap.tools import train_landmarks
+    made = []
+    real = train_landmarks.noise_image
+    monkeypatch.setattr(train_landmarks, "noise_image", lambda s, rng: made.append(s) or real(s, rng))
+    rng = np.random.default_rng(0)
+    images = np.full((8, 80, 80), 128, np.uint8)
+    points = np.full((8, 68, 2), 0.5, np.float32)
+    conf = np.array([1, 0] * 4, np.float32)
+    train_landmarks.augment(images, points, conf, rng, noise_negatives=1.0)
+    assert made == [80] * 4                                   # one noise image per negative, none for a face
+    train_landmarks.augment(images, points, conf, rng)        # off by default (earlier recipes unchanged)
+    assert made == [80] * 4
+    # the noise is not a flat image and not a face-sized blob of one value
+    assert np.mean([real(80, np.random.default_rng(k)).std() for k in range(20)]) > 20
+
+
 def test_wing_loss_is_zero_at_the_target_and_grows():
     t = torch.zeros(1, 68, 2)
     assert wing_loss(t, t, 10, 2).item() == 0

@@ -42,6 +42,8 @@ wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
 eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps are a few pixels: blinks)
 lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower lid points, see lid_gap_loss)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
+noise_negatives = 0.0         # share of negative crops replaced by noise images (session 22: fine-tunes left the
+                              # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
 threads = 2                   # torch threads (the machine has 2 cores)
@@ -207,18 +209,30 @@ def hflip(image: np.ndarray, points: np.ndarray, flip: np.ndarray = FLIP_68) -> 
 DETECT_EXTRA_SHIFT = 0.09
 
 
+def noise_image(s: int, rng: np.random.Generator) -> np.ndarray:
+    """A face-free s x s gray image of noise: uniform or Gaussian, at one scale from pixel to coarse blobs."""
+    small = max(2, int(s / rng.choice([1, 2, 4, 8, 16])))
+    x = rng.uniform(0, 255, (small, small)) if rng.random() < 0.5 else rng.normal(rng.uniform(40, 215), rng.uniform(10, 80), (small, small))
+    x = cv2.resize(x.astype(np.float32), (s, s), interpolation=cv2.INTER_NEAREST if rng.random() < 0.5 else cv2.INTER_LINEAR)
+    return np.clip(x, 0, 255).astype(np.uint8)
+
+
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
-            detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68):
+            detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68,
+            noise_negatives: float = 0.0):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
     and sensor: brightness, contrast, gamma, blur, motion blur, noise, JPEG, low resolution, black
-    borders, and an occluding patch cut from another crop of the batch.
+    borders, and an occluding patch cut from another crop of the batch. ``noise_negatives``: that share
+    of the negatives (conf <= 0.5) becomes a noise image first (``noise_image``).
     """
     n, s = images.shape[:2]
     images = images.copy()
     points = points.copy()
     for i in range(n):
+        if conf[i] <= 0.5 and rng.random() < noise_negatives:
+            images[i] = noise_image(s, rng)
         img, pts = images[i], points[i]
         if rng.random() < 0.5:
             img, pts = hflip(img, pts, flip)
@@ -352,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
         """Training samples ``idx`` as the network sees them (``augment``; detector and acquisition crops flagged)."""
         detect = np.isin(train["info"][idx, INFO_KEYS.index("kind")], (KIND_DETECT, KIND_ACQUIRE)) if task == "face" else None
         return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
-                       spec["flip"])
+                       spec["flip"], cfg["noise_negatives"])
 
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
