@@ -447,10 +447,14 @@ CLIP_EVENTS = {
 }
 
 
-def clip_events_report(pipeline, frames, fps: float, episodes) -> dict:
-    """The live pipeline's blink/wink events on a clip against labelled episodes."""
+def clip_events_report(pipeline, path: Path, episodes) -> dict:
+    """The live pipeline's blink/wink events on a clip (timed at its own frame rate) against labelled episodes."""
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    cap.release()
     found = []
-    for i, image in enumerate(frames):
+    for i, image in enumerate(_frames(path)):
         found += [(e, i) for e in pipeline.process(image, int(i * 1e9 / fps)).events]
     matched = match_events(episodes, found)
     return {"episodes": len(episodes), "detected_events": len(found), "matched": matched,
@@ -459,7 +463,6 @@ def clip_events_report(pipeline, frames, fps: float, episodes) -> dict:
 
 def cmd_events(args) -> None:
     """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults)."""
-    import cv2
     from facemocap.server.pipeline import Pipeline, PipelineOptions
     from facemocap.synth import SyntheticFace
     for name, episodes in CLIP_EVENTS.items():
@@ -467,11 +470,8 @@ def cmd_events(args) -> None:
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
-        cap = cv2.VideoCapture(str(path))
-        fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-        cap.release()
         pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
-        print(json.dumps({"clip": name, **clip_events_report(pipeline, _frames(path), fps, episodes)}))
+        print(json.dumps({"clip": name, **clip_events_report(pipeline, path, episodes)}))
     face = SyntheticFace(width=640, height=480, fps=30, seed=0)
     report = synthetic_report(Pipeline(PipelineOptions(threads=1, model_path=args.model)), face, face.frames)
     print(json.dumps({"clip": "synthetic", **{k: report[k] for k in (

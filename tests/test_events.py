@@ -31,12 +31,7 @@ def test_the_demo_face_reports_every_blink_and_wink_and_nothing_else():
 @pytest.mark.shared
 def test_every_blink_of_a_real_clip_is_reported_once(shared_data):
     # WDA: ten blinks labelled by eye (CLIP_EVENTS), a frontal face at 25 fps.
-    import cv2
-    from facemocap.server.measure import _frames
     name = "WDA_AlexandriaOcasioCortez_000"
-    path = shared_data / "videos" / f"{name}.mp4"
-    cap = cv2.VideoCapture(str(path))
-    fps = cap.get(cv2.CAP_PROP_FPS)
-    cap.release()
-    report = clip_events_report(Pipeline(PipelineOptions(threads=1)), _frames(path), fps, CLIP_EVENTS[name])
+    report = clip_events_report(Pipeline(PipelineOptions(threads=1)), shared_data / "videos" / f"{name}.mp4",
+                                CLIP_EVENTS[name])
     assert (report["matched"], report["false_events"]) == (10, 0), report["events"]

@@ -231,7 +231,7 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
     images = images.copy()
     points = points.copy()
     for i in range(n):
-        if conf[i] <= 0.5 and rng.random() < noise_negatives:
+        if noise_negatives and conf[i] <= 0.5 and rng.random() < noise_negatives:   # no draw when off
             images[i] = noise_image(s, rng)
         img, pts = images[i], points[i]
         if rng.random() < 0.5:
