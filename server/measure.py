@@ -107,6 +107,15 @@ def cmd_jitter(args) -> None:
 
 # --- video clips ------------------------------------------------------------------------------------
 
+def clip_fps(path: Path) -> float:
+    """The clip's own frame rate (30 when the container does not say): frames are timed by it."""
+    import cv2
+    cap = cv2.VideoCapture(str(path))
+    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
+    cap.release()
+    return fps
+
+
 def _frames(path: Path, pad_to: tuple[int, int] | None = None):
     import cv2
     cap = cv2.VideoCapture(str(path))
@@ -158,8 +167,8 @@ def cmd_pipeline(args) -> None:
     print(json.dumps(out, indent=1))
 
 
-def clip_report(pipeline, frames) -> dict:
-    """Face-present rate, acquisitions, no-face runs, and for each scene cut (a frame whose mean
+def clip_report(pipeline, frames, fps: float = 30.0) -> dict:
+    """Face-present rate (frames timed at ``fps``), acquisitions, no-face runs, and for each scene cut (a frame whose mean
     absolute difference from the previous one exceeds 22 grey levels; the clips' median is 5) the frames until a face is
     tracked again (0 = the cut frame itself already has one)."""
     import cv2
@@ -172,7 +181,7 @@ def clip_report(pipeline, frames) -> dict:
             cuts.append(i)
         previous = gray
         acquired = pipeline.counters["acquired"]
-        f = pipeline.process(image, int(i * 1e9 / 30))
+        f = pipeline.process(image, int(i * 1e9 / fps))
         if pipeline.counters["acquired"] > acquired:
             acquired_at.append(i)
         faces.append(bool(f.face))
@@ -210,7 +219,7 @@ def cmd_clips(args) -> None:
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
         pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
-        report = clip_report(pipeline, _frames(path))
+        report = clip_report(pipeline, _frames(path), clip_fps(path))
         print(json.dumps({"clip": name, **report}))
 
 
@@ -449,11 +458,7 @@ CLIP_EVENTS = {
 
 def clip_events_report(pipeline, path: Path, episodes) -> dict:
     """The live pipeline's blink/wink events on a clip (timed at its own frame rate) against labelled episodes."""
-    import cv2
-    cap = cv2.VideoCapture(str(path))
-    fps = cap.get(cv2.CAP_PROP_FPS) or 30.0
-    cap.release()
-    found = []
+    fps, found = clip_fps(path), []
     for i, image in enumerate(_frames(path)):
         found += [(e, i) for e in pipeline.process(image, int(i * 1e9 / fps)).events]
     matched = match_events(episodes, found)
