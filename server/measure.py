@@ -167,15 +167,16 @@ def cmd_pipeline(args) -> None:
     print(json.dumps(out, indent=1))
 
 
-def clip_report(pipeline, frames, fps: float = 30.0) -> dict:
-    """Face-present rate (frames timed at ``fps``), acquisitions, no-face runs, and for each scene cut (a frame whose mean
-    absolute difference from the previous one exceeds 22 grey levels; the clips' median is 5) the frames until a face is
-    tracked again (0 = the cut frame itself already has one)."""
+def clip_report(pipeline, path: Path) -> dict:
+    """On a clip, timed at its own frame rate: face-present rate, acquisitions, no-face runs, and for each
+    scene cut (a frame whose mean absolute difference from the previous one exceeds 22 grey levels; the
+    clips' median is 5) the frames until a face is tracked again (0 = the cut frame itself already has one)."""
     import cv2
     faces, acquired_at, lost_at, cuts = [], [], [], []
     was = False
     previous = None
-    for i, image in enumerate(frames):
+    fps = clip_fps(path)
+    for i, image in enumerate(_frames(path)):
         gray = cv2.cvtColor(cv2.resize(image, (160, 90)), cv2.COLOR_BGR2GRAY).astype(np.float32)
         if previous is not None and float(np.mean(np.abs(gray - previous))) > 22.0:
             cuts.append(i)
@@ -219,7 +220,7 @@ def cmd_clips(args) -> None:
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
         pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
-        report = clip_report(pipeline, _frames(path), clip_fps(path))
+        report = clip_report(pipeline, path)
         print(json.dumps({"clip": name, **report}))
 
 
