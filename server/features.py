@@ -120,6 +120,10 @@ class FeatureOptions:
     history: int = 300
     min_history: int = 10
     refresh_every: int = 10
+    # Frames of an eye closure are not the resting face, so they stay out of that history, up to this
+    # long: a blink lasts 0.1-0.4 s and a wink well under a second; an eye read shut for longer (a
+    # misread eye, or eyes kept closed) feeds the history again, so the neutral still follows the face.
+    closure_max_s: float = 3.0
 
 
 @dataclass
@@ -198,7 +202,7 @@ class FeatureExtractor:
             if len(self._collect) >= self._collect_target:
                 self._neutral = np.median(np.array(self._collect), axis=0)
                 self._manual, self._collect = True, None
-        if not self._manual:
+        if not self._manual and self._resting():
             self._history[self._next] = vec
             self._next = (self._next + 1) % len(self._history)
             self._filled = min(self._filled + 1, len(self._history))
@@ -211,6 +215,11 @@ class FeatureExtractor:
         values = openvhead_measures(points68)
         values.update(self._expression(raw, dict(zip(MEASURES, neutral)), points68))
         return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"]))
+
+    def _resting(self) -> bool:
+        """No eye closure in progress (as of the previous frame), or one longer than ``closure_max_s``."""
+        ep = self._episode
+        return ep is None or self._t - ep["start"] >= self.options.closure_max_s
 
     def _expression(self, m: dict[str, float], n: dict[str, float], points68: np.ndarray) -> dict[str, float]:
         o = self.options

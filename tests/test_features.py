@@ -166,6 +166,30 @@ def test_automatic_neutral_survives_blinks_and_talking():
     assert v["eyeBlinkLeft"] < 0.05 and v["jawOpen"] < 0.05
 
 
+def test_a_closure_in_the_first_second_does_not_become_the_neutral():
+    # d3 opens with a wink at frame 5: the automatic neutral, refreshed over a 20-frame history that
+    # was mostly that wink, took the closed eye for the resting one, so the eye read open while still
+    # shut (and later, open, read wide). Frames of a closure are not the resting face.
+    fx = FeatureExtractor()
+    for i in range(5):
+        fx.update(face(), i / 30)
+    blink = [fx.update(face(eye_l=0.05), (5 + i) / 30).values["eyeBlinkLeft"] for i in range(25)]
+    assert min(blink[1:]) > fx.options.close_at
+    after = fx.update(face(), 1.0).values
+    assert after["eyeBlinkLeft"] < 0.05 and after["eyeWideLeft"] < 0.05
+
+
+def test_an_eye_read_shut_for_long_stops_freezing_the_neutral():
+    # ... but a closure longer than closure_max_s (a reading stuck shut, e.g. a dim eye) feeds the
+    # history again, so the neutral still follows the face.
+    fx = FeatureExtractor()
+    warm(fx, n=10)
+    frames = int(30 * (fx.options.closure_max_s + 12))
+    for i in range(frames):
+        v = fx.update(face(eye_l=0.4), 1 + i / 30).values
+    assert v["eyeBlinkLeft"] < 0.05
+
+
 def test_calibrate_fixes_the_neutral_to_the_users_face():
     fx = FeatureExtractor()
     warm(fx)                                   # automatic neutral: plain face
