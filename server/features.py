@@ -6,7 +6,7 @@
   ARKit-named subset in 0..1. ARKit's left/right are the *face's* (Apple: "eyeBlinkRight refers to the
   face's right eye"), i.e. eyeBlinkRight is landmarks 36-41. Every 0..1 value is measured relative to a
   per-user neutral face: estimated automatically from the recent history (eyes are open and the mouth
-  closed most of the time), or taken on demand with ``calibrate()``.
+  closed most of the time; frames of an eye closure are left out), or taken on demand with ``calibrate()``.
 
 All geometric measures are taken in a face-levelled frame (rotated so the outer eye corners are level)
 and divided by the outer-eye-corner distance, so they do not depend on image scale or head roll.
