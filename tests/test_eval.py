@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from facemocap.cli import main
-from facemocap.tools.evaluate import (NOT_FOUND_NME, REGIONS, auc, head_turn, mirrored, plot_ced, read_set, score,
-                                      systematic_offsets)
+from facemocap.tools.evaluate import (NOT_FOUND_NME, REGIONS, auc, half_of, head_turn, mirrored, plot_ced, read_set,
+                                      score, systematic_offsets)
 
 
 def face(rng: np.random.Generator) -> np.ndarray:
@@ -194,3 +194,18 @@ def test_size_ratio_counts_faces_read_too_large():
 def test_scaled_box_grows_about_its_centre():
     from facemocap.tools.evaluate import scaled_box
     assert scaled_box((10, 20, 30, 60), 1.5) == (5.0, 10.0, 35.0, 70.0)
+
+
+def test_halves_split_a_set_in_two_fixed_disjoint_halves():
+    rows = [{"id": f"face_{i:04d}", "image": f"{i}.jpg"} for i in range(101)]
+    val, test = half_of(rows, "val"), half_of(rows, "test")
+    assert len(val) == 51 and len(test) == 50
+    assert {r["id"] for r in val}.isdisjoint(r["id"] for r in test)
+    assert [r["id"] for r in val] == sorted(r["id"] for r in val)          # the set's own order is kept
+    assert val != rows[:51] and val != rows[::2]                            # ... but not chosen by it
+    # the same faces in another file order split the same way (the split hashes ids, not places)
+    assert {r["id"] for r in half_of(rows[::-1], "val")} == {r["id"] for r in val}
+    with pytest.raises(ValueError, match="half must be"):
+        half_of(rows, "train")
+    with pytest.raises(ValueError, match="distinct face ids"):
+        half_of(rows + rows[:1], "val")

@@ -66,3 +66,16 @@ def test_gt_boxes_can_be_grown_and_only_gt_boxes(small_set, placeholder, capsys)
     assert out["box_scale"] == 1.6 and out["faces"] == 4 and out["size_ratio_median"] > 0
     assert main(["eval", str(small_set), "--box-mode", "detect", "--box-scale", "1.6", "--model", str(placeholder)]) == 2
     assert "box_scale is for gt boxes" in capsys.readouterr().err
+
+
+def test_eval_can_score_one_half(shared_data, placeholder, capsys):
+    afw = shared_data / "faces-afw"
+    halves = {}
+    for half in ("val", "test"):
+        assert main(["eval", str(afw), "--box-mode", "gt", "--half", half, "--model", str(placeholder),
+                     "--json", "--per-face"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["half"] == half
+        halves[half] = {d["id"] for d in out["faces_detail"]}
+    assert halves["val"].isdisjoint(halves["test"])
+    assert halves["val"] | halves["test"] == {r["id"] for r in read_set(afw)}

@@ -74,6 +74,28 @@ def test_noise_negatives_replace_only_negative_crops(monkeypatch):
     assert np.mean([real(80, np.random.default_rng(k)).std() for k in range(20)]) > 20
 
 
+def test_local_contrast_fades_and_sharpens_edges_and_is_off_by_default(monkeypatch):
+    from facemocap.tools import train_landmarks
+    edge = np.full((80, 80), 60, np.float32)
+    edge[:, 40:] = 190                                   # a silhouette: one hard edge
+    step = lambda x: float(np.abs(np.diff(x[40, 30:50])).max())
+    gains = []
+    for k in range(40):
+        out = train_landmarks.local_contrast(edge, np.random.default_rng(k))
+        assert abs(out[:, :30].mean() - 60) < 3 and abs(out[:, 52:].mean() - 190) < 3   # levels away from it kept
+        gains.append(step(out) / step(edge))
+    assert min(gains) < 0.6 and max(gains) > 1.0           # some edges fade, some sharpen (halos)
+    images = np.repeat(edge.astype(np.uint8)[None], 4, axis=0)
+    points, conf = np.full((4, 68, 2), 0.5, np.float32), np.ones(4, np.float32)
+    calls = []
+    real = train_landmarks.local_contrast
+    monkeypatch.setattr(train_landmarks, "local_contrast", lambda x, rng: calls.append(1) or real(x, rng))
+    train_landmarks.augment(images, points, conf, np.random.default_rng(0))
+    assert calls == []                                    # off by default: earlier recipes draw the same
+    train_landmarks.augment(images, points, conf, np.random.default_rng(0), detail=1.0)
+    assert len(calls) == 4
+
+
 def test_wing_loss_is_zero_at_the_target_and_grows():
     t = torch.zeros(1, 68, 2)
     assert wing_loss(t, t, 10, 2).item() == 0

@@ -19,17 +19,19 @@ def _eval(args) -> int:
     from facemocap.tools.evaluate import evaluate_set, format_score, plot_ced
 
     try:
-        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model, _eyes(args), args.box_scale)
+        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model, _eyes(args), args.box_scale,
+                                      args.half)
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval: {e}", file=sys.stderr)
         return 2
     scale = f" x {args.box_scale:g}" if args.box_scale != 1 else ""
-    label = f"{Path(args.set_dir).name} ({args.box_mode} boxes{scale})"
+    part = f", {args.half} half" if args.half else ""
+    label = f"{Path(args.set_dir).name}{part} ({args.box_mode} boxes{scale})"
     if args.plot:
         plot_ced({f"{label}: mean {score.nme_mean * 100:.2f}%": score.per_face}, Path(args.plot))
     if args.json:
         print(json.dumps({"set": str(args.set_dir), "box_mode": args.box_mode, "box_scale": args.box_scale,
-                          **score.as_dict(),
+                          "half": args.half, **score.as_dict(),
                           "faces_detail": details if args.per_face else None}, indent=1))
     else:
         print(format_score(score, label))
@@ -87,6 +89,8 @@ def register(sub) -> None:
                    help="detect: the product finds the face; gt: crop from the annotated box")
     p.add_argument("--box-scale", type=float, default=1.0, metavar="S",
                    help="gt mode: grow each annotated box S times about its centre (a crop too large, e.g. 1.6)")
+    p.add_argument("--half", choices=("val", "test"), default=None,
+                   help="only one fixed half of the set (faces in sha256(id) order, alternately): choose on val, report test")
     p.add_argument("--model", type=Path, default=None, help="landmark model (default: the packaged one)")
     p.add_argument("--eye-model", default=None, help="eye model (default: the packaged one if present; none: off)")
     p.add_argument("--plot", metavar="OUT.png", default=None, help="write the cumulative error curve here")

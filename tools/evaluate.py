@@ -10,6 +10,7 @@ between the outer eye corners (points 36 and 45). A face the product does not fi
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,6 +28,12 @@ REGIONS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
 # 57 faces in these; the 57 turned ones carried 1.9 points of its mean.
 TURN_BUCKETS = {"frontal": (0.0, 0.1), "half": (0.1, 0.25), "turned": (0.25, float("inf"))}
 TOO_LARGE = 1.15
+# A real set split in two fixed halves, so that a choice can be made on one and reported on the other:
+# faces in order of sha256(id), even places "val", odd "test" (AFW: 169 / 168). From session 25, when
+# the model card's ship rules began to use AFW's validation half; the test half and the whole set only
+# report. The ids' hashes (not the file's order) decide, so the same faces split the same way however
+# they are listed; a face added to the set reshuffles the halves after it.
+HALVES = ("val", "test")
 
 
 @dataclass
@@ -221,6 +228,18 @@ def write_set(out: Path, faces) -> int:
     return len(rows)
 
 
+def half_of(rows: list[dict], half: str) -> list[dict]:
+    """The rows of one of HALVES (see there), in their original order."""
+    if half not in HALVES:
+        raise ValueError(f"half must be one of {HALVES}, not {half!r}")
+    ids = [str(r.get("id", r["image"])) for r in rows]
+    if len(set(ids)) != len(ids):
+        raise ValueError("a set split in halves needs distinct face ids")
+    order = sorted(range(len(rows)), key=lambda i: hashlib.sha256(ids[i].encode()).hexdigest())
+    keep = set(order[HALVES.index(half)::2])
+    return [r for i, r in enumerate(rows) if i in keep]
+
+
 def read_set(set_dir: Path) -> list[dict]:
     """Rows of SET_DIR/annotations.jsonl (id, image, points, box), with checks."""
     ann = set_dir / "annotations.jsonl"
@@ -252,19 +271,20 @@ def scaled_box(box, factor: float) -> tuple[float, float, float, float]:
 
 
 def evaluate_set(set_dir: Path, box_mode: str = "detect", model_path: Path | None = None,
-                 eyes: Path | bool = True, box_scale: float = 1.0) -> tuple[Score, list[dict]]:
+                 eyes: Path | bool = True, box_scale: float = 1.0, half: str | None = None) -> tuple[Score, list[dict]]:
     """Run the product's image -> landmarks path over a labelled set and score it.
 
     box_mode "detect": the product finds the face itself (cascade -> crop -> model).
     box_mode "gt": the crop comes from the annotated face box (isolates the landmark model), grown
     ``box_scale`` times about its centre (e.g. 1.6, the still path's second first crop: how a crop too
     large carries through the refinement shows in ``Score.too_large``).
+    ``half``: only that half of the set (``half_of``).
     """
     if box_mode not in ("detect", "gt"):
         raise ValueError(f"box_mode must be 'detect' or 'gt', not {box_mode!r}")
     if box_scale != 1.0 and (box_mode != "gt" or not 0.25 <= box_scale <= 4.0):
         raise ValueError(f"box_scale is for gt boxes, 0.25 to 4; got {box_scale} with box mode {box_mode!r}")
-    rows = read_set(set_dir)
+    rows = read_set(set_dir) if half is None else half_of(read_set(set_dir), half)
     from facemocap.server.landmarks import LandmarkModel
     from facemocap.server.pipeline import landmarks_for_image
 

@@ -44,6 +44,8 @@ lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower li
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
 noise_negatives = 0.0         # share of negative crops replaced by noise images (session 22: fine-tunes left the
                               # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
+detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
+                              # edges are crisper than real ones (a jaw is a weak edge on a photo, session 4)
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
 threads = 2                   # torch threads (the machine has 2 cores)
@@ -217,15 +219,24 @@ def noise_image(s: int, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0, 255).astype(np.uint8)
 
 
+def local_contrast(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Detail about a blurred base scaled by a random gain: below 1 edges and features fade (a photo's
+    jaw against its neck), above 1 they sharpen with halos (a camera's sharpening)."""
+    base = cv2.GaussianBlur(x, (0, 0), rng.uniform(1.5, 6.0))
+    return base + (x - base) * rng.uniform(0.35, 1.5)
+
+
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
             detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68,
-            noise_negatives: float = 0.0):
+            noise_negatives: float = 0.0, detail: float = 0.0):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
     and sensor: brightness, contrast, gamma, blur, motion blur, noise, JPEG, low resolution, black
     borders, and an occluding patch cut from another crop of the batch. ``noise_negatives``: that share
-    of the negatives (conf <= 0.5) becomes a noise image first (``noise_image``).
+    of the negatives (conf <= 0.5) becomes a noise image first (``noise_image``). ``detail``: the
+    share of crops given ``local_contrast``. Both draw nothing when 0, so earlier recipes see the same
+    augmentation.
     """
     n, s = images.shape[:2]
     images = images.copy()
@@ -257,6 +268,8 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
             f = rng.uniform(0.3, 0.7)
             small = cv2.resize(x, (max(8, int(s * f)),) * 2, interpolation=cv2.INTER_AREA)
             x = cv2.resize(small, (s, s), interpolation=cv2.INTER_LINEAR)
+        if detail and rng.random() < detail:
+            x = local_contrast(x, rng)
         # brightness, contrast around the mean, gamma
         mu = x.mean()
         x = (x - mu) * rng.uniform(0.5, 1.5) + mu * rng.uniform(0.5, 1.5)
@@ -366,7 +379,7 @@ def main(argv: list[str] | None = None) -> int:
         """Training samples ``idx`` as the network sees them (``augment``; detector and acquisition crops flagged)."""
         detect = np.isin(train["info"][idx, INFO_KEYS.index("kind")], (KIND_DETECT, KIND_ACQUIRE)) if task == "face" else None
         return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
-                       spec["flip"], cfg["noise_negatives"])
+                       spec["flip"], cfg["noise_negatives"], cfg["detail"])
 
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
