@@ -10,7 +10,7 @@ import pytest
 
 from facemocap.cli import main
 from facemocap.tools.evaluate import (NOT_FOUND_NME, REGIONS, auc, half_of, head_turn, mirrored, plot_ced, read_set,
-                                      score, systematic_offsets)
+                                      score, shape_components, systematic_offsets)
 
 
 def face(rng: np.random.Generator) -> np.ndarray:
@@ -209,3 +209,26 @@ def test_halves_split_a_set_in_two_fixed_disjoint_halves():
         half_of(rows, "train")
     with pytest.raises(ValueError, match="distinct face ids"):
         half_of(rows + rows[:1], "val")
+
+
+def test_shape_components_say_how_much_of_each_way_of_varying_is_read():
+    rng = np.random.default_rng(3)
+    base = rng.uniform(0, 100, (68, 2))
+    d1, d2 = rng.normal(0, 1, (2, 68, 2))
+    a, b = rng.normal(0, 6, 200), rng.normal(0, 3, 200)           # d1 varies most, then d2
+
+    def posed(shape):                                             # anywhere in the image: pose must drop out
+        t = rng.uniform(-np.pi, np.pi)
+        r = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+        return rng.uniform(0.5, 2.0) * shape @ r.T + rng.uniform(0, 500, 2)
+
+    gts = [posed(base + a[i] * d1 + b[i] * d2) for i in range(200)]
+    perfect = shape_components(gts, gts, n=2)
+    assert [round(c["slope"], 3) for c in perfect] == [1.0, 1.0] and perfect[0]["error_share"] == 0.0
+    assert perfect[0]["variance"] > perfect[1]["variance"] > 0.1
+    half = shape_components([posed(base + a[i] * d1 + 0.5 * b[i] * d2) for i in range(200)], gts, n=2)
+    assert abs(half[0]["slope"] - 1.0) < 0.05 and abs(half[1]["slope"] - 0.5) < 0.05
+    assert half[1]["error_share"] > 0.9                           # the error is all along what is half read
+    mean_only = shape_components([posed(base) for _ in range(200)], gts, n=2)
+    assert all(abs(c["slope"]) < 0.05 for c in mean_only)
+    assert shape_components(gts[:5], gts[:5]) == []               # too few faces for eight components

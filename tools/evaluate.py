@@ -60,6 +60,9 @@ class Score:
     # stay read too large through the re-crops; renders shrink back).
     size_ratio_median: float = float("nan")
     too_large: float = float("nan")
+    # Along the labels' first principal shape components (``shape_components``), how much of each the
+    # readings carry: slope and correlation of read on labelled score, and the share of the error.
+    components: list[dict] = field(default_factory=list)
     per_face: list[float] = field(repr=False, default_factory=list)
 
     def as_dict(self, per_face: bool = False) -> dict:
@@ -129,6 +132,45 @@ def systematic_offsets(preds: list[np.ndarray], gts: list[np.ndarray]) -> tuple[
     return e.mean(axis=0), rest
 
 
+def _aligned(shape: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """``shape`` centred and fitted to the centred unit-norm ``ref`` by rotation and scale (Procrustes)."""
+    x = shape - shape.mean(axis=0)
+    u, sv, vt = np.linalg.svd(x.T @ ref)
+    return (sv.sum() / (x ** 2).sum()) * x @ (u @ vt)
+
+
+def shape_components(preds: list[np.ndarray], gts: list[np.ndarray], n: int = 8) -> list[dict]:
+    """Which ways of varying does the model read? Every shape, labelled and read, is fitted to the labels'
+    mean by rotation and scale (pose in the image drops out, turn and expression stay); along each of the
+    labels' first ``n`` principal components: ``variance`` (its share of the labels' variance), ``slope``
+    and ``correlation`` of the read score on the labelled one (1 and 1: read fully; a slope under 1 is a
+    pull to the mean shape), ``error_share`` (of the read-minus-labelled squared distance, in those
+    fitted shapes) and ``points`` (the three points it moves most). Session 25, v0.19.0 with gt boxes:
+    on renders every slope of the first six is 0.91-1.00, on AFW the mouth's opening 0.51, the brows'
+    0.43 and the chin's sideways shift 0.03, and the jaw's ends up or down carry 22 % of the error."""
+    if len(gts) < max(3, n + 1):
+        return []
+    g = np.array([np.asarray(x, np.float64).reshape(68, 2) for x in gts])
+    ref = g[0] - g[0].mean(axis=0)
+    for _ in range(3):                                     # generalised Procrustes: the mean of the fits
+        ref = np.mean([_aligned(x, ref / np.linalg.norm(ref)) for x in g], axis=0)
+    ref /= np.linalg.norm(ref)
+    G = np.array([_aligned(x, ref) for x in g]).reshape(len(g), -1)
+    P = np.array([_aligned(np.asarray(x, np.float64).reshape(68, 2), ref) for x in preds]).reshape(len(g), -1)
+    mu = G.mean(axis=0)
+    _, sv, vt = np.linalg.svd(G - mu, full_matrices=False)
+    residual = ((P - G) ** 2).sum()
+    out = []
+    for k in range(min(n, len(sv))):
+        gs, ps = (G - mu) @ vt[k], (P - mu) @ vt[k]
+        out.append({"variance": float(sv[k] ** 2 / (sv ** 2).sum()),
+                    "slope": float(np.dot(gs - gs.mean(), ps - ps.mean()) / np.dot(gs - gs.mean(), gs - gs.mean())),
+                    "correlation": float(np.corrcoef(gs, ps)[0, 1]),
+                    "error_share": float((((P - G) @ vt[k]) ** 2).sum() / residual) if residual > 0 else 0.0,
+                    "points": [int(i) for i in np.argsort(-np.linalg.norm(vt[k].reshape(68, 2), axis=1))[:3]]})
+    return out
+
+
 def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     """Score predictions (None = face not found) against ground-truth (68, 2) point sets."""
     if len(preds) != len(gts) or not gts:
@@ -156,6 +198,7 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
                  by_turn=score_by_turn(preds, gts, arr),
                  size_ratio_median=float(np.median(ratios)) if found else float("nan"),
                  too_large=float((ratios > TOO_LARGE).mean()) if found else float("nan"),
+                 components=shape_components([preds[i] for i in found], [gts[i] for i in found]),
                  per_face=[float(v) for v in arr])
 
 
@@ -325,6 +368,10 @@ def format_score(s: Score, title: str) -> str:
                   + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
                   "  largest mean offsets (x along the eyes, y down the face, % of their distance): "
                   + _largest_offsets(s.mean_offsets, 3)]
+    if s.components:
+        lines.append("  along the labels' shape components (shape_components), read / labelled slope, error share: "
+                     + "  ".join(f"{k + 1} (points {','.join(map(str, c['points']))}) {c['slope']:.2f} {c['error_share'] * 100:.0f}%"
+                                 for k, c in enumerate(s.components)))
     if s.by_turn:
         lines.append("  by head turn (head_turn: nose tip off the eyes' midpoint), NME mean / without the bucket's "
                      "mean offsets: " + "  ".join(
