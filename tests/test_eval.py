@@ -232,3 +232,4 @@ def test_shape_components_say_how_much_of_each_way_of_varying_is_read():
     mean_only = shape_components([posed(base) for _ in range(200)], gts, n=2)
     assert all(abs(c["slope"]) < 0.05 for c in mean_only)
     assert shape_components(gts[:5], gts[:5]) == []               # too few faces for eight components
+    assert len(score(gts[:20], gts[:20]).components) == 8         # every score carries them
