@@ -636,3 +636,109 @@ def long_hair_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray
         out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32),
                            np.ascontiguousarray(col[keep], np.float32), np.full(int(keep.sum()), 0.9, np.float32)))
     return out
+
+
+def _two_sided(p: np.ndarray, n: np.ndarray, cam_pos: np.ndarray) -> np.ndarray:
+    """Normals turned towards the camera: a thin sheet (a brim, a hood's inside) is lit on the side seen."""
+    return n * np.sign(np.einsum("...k,...k->...", n, cam_pos - p) + 1e-9)[..., None]
+
+
+def _cloth(rng, shape, look) -> np.ndarray:
+    """(rows, cols, 3) colour of a hat or hood: its colour with a weave or knit's fine grain and a
+    little shading noise; knitted kinds get ribs running down (along the rows)."""
+    col = np.asarray(look.headwear_color, np.float32)[None, None]
+    grain = 1 + 0.06 * _bank("pores", shape, rng) + 0.06 * _noise(rng, shape, 8)
+    if look.headwear == "beanie":
+        cols = np.arange(shape[1], dtype=np.float32)[None, :]
+        grain = grain * (1 + 0.12 * np.sin(cols * 2 * np.pi / max(3.0, shape[1] / 90)))
+    return col * grain[..., None]
+
+
+def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray, rng) -> list[Samples]:
+    """A hat or a hood (look.headwear), so that a head's outline is not always its hair's.
+
+    Real photos frame many faces in caps, knitted hats, brims and hoods, and a model that never saw
+    one reads the frame as the face's outline when its crop is large (AFW, session 26: at twice the
+    labelled box, 23 % of faces read over 1.25x their size, renders none). cap / beanie / brim: a shell
+    over the crown, look.headwear_fit over the hair, down to look.headwear_edge (head y) at the front
+    and lower at the back; a cap has a peak in front, a brim hat a brim all round (look.brim, U). hood: a
+    shell over the whole head and down to the shoulders, open over the face from the hairline down
+    by look.hood_open degrees each side of the midline."""
+    kind = look.headwear
+    if kind == "none":
+        return []
+    hair = 0.5 * look.hair_volume * (look.hair_style != "bald")          # hair pressed under the cloth
+    thick = hair + look.headwear_fit
+    if kind == "hood":
+        return _hood(head, look, spacing, cam_pos, rng, thick)
+    drop = {"cap": 0.3, "beanie": 0.45, "brim": 0.25}[kind]              # the edge is lower over the ears
+    girth = float(np.max(head.sections(np.linspace(head.y_top, 0.0, 16))[0])) + thick
+    n_t = max(16, int(np.ceil(2 * np.pi * girth / spacing)))
+    theta = np.linspace(-np.pi, np.pi, n_t, endpoint=False)[None, :]
+    y_edge = look.headwear_edge + drop * (1 - np.cos(theta)) / 2
+    a_edge = head.alpha_of_y(y_edge)
+    n_a = max(8, int(np.ceil(1.6 * head._half * float(a_edge.max()) / spacing)))
+    s = np.linspace(0.0, 1.0, n_a)[:, None]
+    alpha = s * a_edge
+    y = head.y_of_alpha(alpha)
+    p, _ = head.points(np.broadcast_to(theta, y.shape).copy(), y, np.sin(alpha))
+    _, zc, _ = head.sections(y)
+    thick = np.full(s.shape, thick)
+    if kind == "beanie":                                                  # a folded cuff at the edge
+        thick = thick + 0.025 * smoothstep(0.82, 0.86, s)
+    radial = np.stack([p[..., 0], -0.35 * smoothstep(0.0, -1.2, y), p[..., 2] - zc], axis=-1)
+    p = p + thick[..., None] * _unit(radial)
+    n = _grid_normals(p)
+    col = _cloth(rng, p.shape[:2], look)
+    if kind == "cap":                                                     # seams between six panels
+        seam = np.abs(np.sin(3 * theta)) < 0.03
+        col = col * (1 - 0.25 * np.broadcast_to(seam, s.shape[:1] + seam.shape[1:])[..., None])
+    keep = (np.einsum("ijk,ijk->ij", n, cam_pos - p) > 0).ravel()
+    out = [Samples(p.reshape(-1, 3)[keep].astype(np.float32), n.reshape(-1, 3)[keep].astype(np.float32),
+                   np.ascontiguousarray(col.reshape(-1, 3)[keep], np.float32), np.full(int(keep.sum()), 0.1, np.float32))]
+    if kind in ("cap", "brim") and look.brim > 0:
+        edge = p[-1]                                                      # (n_t, 3) the shell's lower rim
+        t = theta[0]
+        front = np.cos(t) > 0.5 if kind == "cap" else np.ones(n_t, bool)     # a peak over +-60 degrees
+        length = look.brim * (np.clip(2 * np.cos(t) - 1, 0, 1) ** 0.5 if kind == "cap" else np.ones(n_t))
+        edge, t, length = edge[front], t[front], length[front]
+        out_dir = _unit(np.stack([np.sin(t), np.full_like(t, look.brim_tilt), -np.cos(t)], -1))
+        n_r = max(3, int(np.ceil(look.brim / spacing)))
+        r = np.linspace(0.0, 1.0, n_r)[:, None, None]
+        pb = edge[None] + r * length[None, :, None] * out_dir[None]
+        nb = _two_sided(pb, _grid_normals(pb), cam_pos)
+        colb = _cloth(rng, pb.shape[:2], look) * 0.92
+        out.append(Samples(pb.reshape(-1, 3).astype(np.float32), nb.reshape(-1, 3).astype(np.float32),
+                           np.ascontiguousarray(colb.reshape(-1, 3), np.float32), np.full(pb.shape[0] * pb.shape[1], 0.1, np.float32)))
+    return out
+
+
+def _hood(head: HeadShape, look, spacing: float, cam_pos: np.ndarray, rng, thick: float) -> list[Samples]:
+    """A hood: over the crown (the head's own sections, offset like hair), then falling straight below
+    the jaw's hinge and spreading towards the shoulders; open at the front below the hairline."""
+    hang = 0.6                                                            # below this the cloth falls
+    a_hang = float(head.alpha_of_y(hang))
+    girth = float(np.max(head.sections(np.linspace(head.y_top, hang, 16))[0])) + thick + 0.3
+    n_t = max(16, int(np.ceil(2 * np.pi * girth / spacing)))
+    theta = np.linspace(-np.pi, np.pi, n_t, endpoint=False)[None, :]
+    n_a = max(8, int(np.ceil(1.6 * head._half * a_hang / spacing)))
+    alpha = np.linspace(0.0, a_hang, n_a)
+    y_end = float(look.hair_length) + 0.6
+    n_y = max(3, int(np.ceil((y_end - hang) / spacing)))
+    ys = np.concatenate([head.y_of_alpha(alpha), np.linspace(hang, y_end, n_y + 1)[1:]])[:, None]
+    yc = np.minimum(ys, hang)
+    w, zc, d = head.sections(yc, np.sin(np.minimum(np.concatenate([alpha, np.full(n_y, a_hang)]), a_hang))[:, None])
+    spread = 0.25 * smoothstep(hang, hang + 1.5, ys)                    # the cloth widens to the shoulders
+    rx, rz = w + thick + spread, d + thick + 0.5 * spread
+    lift = thick * (1 - smoothstep(-1.6, -0.6, ys))                       # the crown stands off the top
+    p = np.stack(np.broadcast_arrays(rx * np.sin(theta), ys - lift + 0 * theta, zc - rz * np.cos(theta)), -1)
+    # Open over the face: from the hairline (look.headwear_edge) down, look.hood_open degrees each side.
+    a0 = np.radians(look.hood_open) * smoothstep(look.headwear_edge - 0.15, look.headwear_edge + 0.1, ys)
+    gap = np.abs(theta) - a0
+    n = _two_sided(p, _grid_normals(p), cam_pos)
+    col = _cloth(rng, p.shape[:2], look)
+    col = col * (0.55 + 0.45 * smoothstep(0.0, 0.5, gap))[..., None]      # the inside is in the hood's shadow
+    ragged = gap > 0.04 * _noise(rng, p.shape[:2], 10)                    # folds make the rim uneven
+    keep = ragged.ravel()
+    return [Samples(p.reshape(-1, 3)[keep].astype(np.float32), n.reshape(-1, 3)[keep].astype(np.float32),
+                    np.ascontiguousarray(col.reshape(-1, 3)[keep], np.float32), np.full(int(keep.sum()), 0.1, np.float32))]

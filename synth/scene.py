@@ -9,7 +9,8 @@ import numpy as np
 
 from . import backgrounds, occluders
 from .head import Expression, HeadShape, Identity, chart_points, jaw_candidates
-from .parts import body_samples, ear_samples, eye_samples, head_samples, long_hair_samples, mouth_samples
+from .parts import (body_samples, ear_samples, eye_samples, head_samples, headwear_samples, long_hair_samples,
+                    mouth_samples)
 from .raster import Camera, Light, Samples, fill_holes, rotation_matrix, shade
 
 PIVOT = np.array([0.0, 0.3, 0.1])          # the head turns about a point between the ears
@@ -53,6 +54,13 @@ class Look:
     neck_shadow: float = 0.3                 # how much darker the neck is right under the jaw
     neck_tone: float = 0.95                  # neck albedo / face skin (with the face's skin texture)
     shirt_color: tuple = (0.5, 0.3, 0.2)
+    headwear: str = "none"                   # none | cap | beanie | brim | hood (parts.headwear_samples)
+    headwear_color: tuple = (0.25, 0.2, 0.15)
+    headwear_edge: float = -0.7              # head y of its front edge (a hood: where its opening starts)
+    headwear_fit: float = 0.05               # U it stands off the scalp, over the hair
+    brim: float = 0.0                        # a cap's peak or a hat's brim, U
+    brim_tilt: float = 0.2                   # its slope down (+) or up (-), per U out
+    hood_open: float = 60.0                  # degrees each side of the midline a hood leaves open
 
 
 @dataclass
@@ -253,9 +261,9 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
     theta_c = float(np.arctan2(cam_pos[0], -(cam_pos[2] - 0.1)))
     look = params.look
     skin = head_samples(head, e, look, theta_c, spacing, rng, cam_pos, cam.project, (width, height))
-    ears = look.hair_style != "long" or look.hair_open > 92          # long hair covers the ears
+    ears = (look.hair_style != "long" or look.hair_open > 92) and look.headwear != "hood"   # long hair or a hood covers them
     parts = [*skin, *eye_samples(head, e, look, spacing), *(ear_samples(head, look, spacing) if ears else []),
-             *long_hair_samples(head, look, spacing, cam_pos, rng)]
+             *long_hair_samples(head, look, spacing, cam_pos, rng), *headwear_samples(head, look, spacing, cam_pos, rng)]
     interior = mouth_samples(head, e, look, spacing)
     window = _mouth_window(head, e, cam, width, height) if interior else None
     # Body: only as far down as the image can show.
@@ -455,7 +463,35 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     # The caruncle and plica fill the inner few millimetres of a real eye's opening (session 14).
     # From the face's own seed, not rng: the faces sampled after this one stay what they were.
     look.caruncle = float(np.random.default_rng([seed, 1]).uniform(0.1, 0.22))
+    _frame_head(look, np.random.default_rng([seed, 2]))
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
+
+
+HEADWEAR_SHARE = 0.3        # faces in a cap, knitted hat, brimmed hat or hood
+HEADWEAR_KINDS, HEADWEAR_P = ("cap", "beanie", "brim", "hood"), (0.3, 0.3, 0.15, 0.25)
+FRAMING_SHARE = 0.4         # long hair that falls beside the cheeks rather than behind the ears
+
+
+def _frame_head(look: Look, rng: np.random.Generator) -> None:
+    """What frames the face in real photos besides short hair (session 26): headwear, and long hair
+    that hangs in front of the ears, over the jaw's ends. AFW's faces read too large in wide crops are
+    mostly in hats and hoods or framed by hair; renders before had neither (long hair only behind the
+    ears, hair_open 68-100 degrees). From the face's own seed, so other faces are unchanged."""
+    if look.hair_style == "long" and rng.random() < FRAMING_SHARE:
+        look.hair_open = float(rng.uniform(38, 68))
+    if rng.random() >= HEADWEAR_SHARE:
+        return
+    kind = str(rng.choice(HEADWEAR_KINDS, p=HEADWEAR_P))
+    dark = rng.random() < 0.5
+    color = rng.uniform(0.02, 0.25, 3) if dark else rng.uniform(0.1, 0.9, 3)
+    look.headwear, look.headwear_color = kind, tuple(float(c) for c in color)
+    look.headwear_fit = float(rng.uniform(0.03, 0.1) if kind != "hood" else rng.uniform(0.1, 0.3))
+    # Front edge: a cap or hat on the forehead, a beanie down to near the brows, a hood's opening at the hairline.
+    look.headwear_edge = float({"cap": rng.uniform(-0.8, -0.5), "beanie": rng.uniform(-0.7, -0.35),
+                                "brim": rng.uniform(-0.85, -0.55), "hood": rng.uniform(-0.95, -0.55)}[kind])
+    look.brim = float(rng.uniform(0.45, 0.9) if kind == "cap" else rng.uniform(0.3, 1.1) if kind == "brim" else 0.0)
+    look.brim_tilt = float(rng.uniform(0.0, 0.45) if kind == "cap" else rng.uniform(-0.2, 0.35))
+    look.hood_open = float(rng.uniform(35, 75))
 
 
 def neutral_face() -> FaceParams:

@@ -474,3 +474,31 @@ def test_jaw_points_keep_their_place_along_the_visible_contour():
         lift.append((old[far, 1] - q[far, 1]).mean() / iod)      # image y grows downwards
         drop.append((q[near, 1] - old[near, 1]).mean() / iod)
     assert np.mean(lift) > 0.08 and np.mean(drop) > 0.02
+
+
+def test_headwear_frames_the_face_and_leaves_the_labels_and_features_alone():
+    """Caps, knitted hats, brims and hoods (real photos frame many faces in them) cover the crown, or
+    the head's sides in a hood, in their own colour; labels and the face between brows and chin stay."""
+    bare = FaceParams(scene=replace(FaceParams().scene, background="plain"))
+    img_a, pts_a, _ = render(bare, 200, 200, face_px=90)
+    red = (0.1, 0.1, 0.85)                                        # BGR
+    for kind in ("cap", "beanie", "brim", "hood"):
+        worn = replace(bare, look=replace(bare.look, headwear=kind, headwear_color=red, headwear_edge=-0.75,
+                                          brim=0.6 if kind in ("cap", "brim") else 0.0, headwear_fit=0.15 if kind == "hood" else 0.05))
+        img_b, pts_b, _ = render(worn, 200, 200, face_px=90)
+        np.testing.assert_allclose(pts_b, pts_a, atol=1e-6)
+        brows_top = pts_a[17:27, 1].min()
+        crown = img_b[int(brows_top - 0.6 * (pts_a[:, 0].max() - pts_a[:, 0].min())), int(pts_a[27, 0])].astype(int)
+        assert crown[2] > 120 and crown[0] < 90, (kind, crown)                 # red above the forehead
+        face = [30, 33, 51, 57, 62, 66]                                           # nose, lips
+        diff = [np.abs(img_b[int(pts_a[k, 1]), int(pts_a[k, 0])].astype(int) - img_a[int(pts_a[k, 1]), int(pts_a[k, 0])]).sum()
+                for k in face]
+        assert max(diff) <= 30, (kind, diff)
+        beside = _background_beside(img_b, pts_a, (3, 13))      # (2 and 14 have the ears beside them)
+        assert not any(beside) if kind == "hood" else all(beside), kind          # only a hood hides the jaw's ends
+    rng = np.random.default_rng(3)
+    looks = [sample_face(rng).look for _ in range(600)]
+    share = np.mean([lk.headwear != "none" for lk in looks])
+    assert 0.2 < share < 0.4 and {lk.headwear for lk in looks} == {"none", "cap", "beanie", "brim", "hood"}
+    long = [lk for lk in looks if lk.hair_style == "long"]
+    assert 0.25 < np.mean([lk.hair_open < 68 for lk in long]) < 0.55           # hair falling beside the cheeks
