@@ -677,7 +677,8 @@ def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray,
     theta = np.linspace(-np.pi, np.pi, n_t, endpoint=False)[None, :]
     y_edge = look.headwear_edge + drop * (1 - np.cos(theta)) / 2
     a_edge = head.alpha_of_y(y_edge)
-    n_a = max(8, int(np.ceil(1.6 * head._half * float(a_edge.max()) / spacing)))
+    # Rows: the meridian's arc is about its half-height per radian, 1.6 for the bulge of the face.
+    n_a = max(8, int(np.ceil(0.8 * (head.y_bottom - head.y_top) * float(a_edge.max()) / spacing)))
     s = np.linspace(0.0, 1.0, n_a)[:, None]
     alpha = s * a_edge
     y = head.y_of_alpha(alpha)
@@ -721,7 +722,7 @@ def _hood(head: HeadShape, look, spacing: float, cam_pos: np.ndarray, rng, thick
     girth = float(np.max(head.sections(np.linspace(head.y_top, hang, 16))[0])) + thick + 0.3
     n_t = max(16, int(np.ceil(2 * np.pi * girth / spacing)))
     theta = np.linspace(-np.pi, np.pi, n_t, endpoint=False)[None, :]
-    n_a = max(8, int(np.ceil(1.6 * head._half * a_hang / spacing)))
+    n_a = max(8, int(np.ceil(0.8 * (head.y_bottom - head.y_top) * a_hang / spacing)))
     alpha = np.linspace(0.0, a_hang, n_a)
     y_end = float(look.hair_length) + 0.6
     n_y = max(3, int(np.ceil((y_end - hang) / spacing)))
