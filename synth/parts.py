@@ -677,7 +677,7 @@ def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray,
     theta = np.linspace(-np.pi, np.pi, n_t, endpoint=False)[None, :]
     y_edge = look.headwear_edge + drop * (1 - np.cos(theta)) / 2
     a_edge = head.alpha_of_y(y_edge)
-    # Rows: the meridian's arc is about its half-height per radian, 1.6 for the bulge of the face.
+    # Rows: the front meridian's arc is about 1.6 head half-heights per radian (the face bulges).
     n_a = max(8, int(np.ceil(0.8 * (head.y_bottom - head.y_top) * float(a_edge.max()) / spacing)))
     s = np.linspace(0.0, 1.0, n_a)[:, None]
     alpha = s * a_edge

@@ -487,6 +487,7 @@ def _frame_head(look: Look, rng: np.random.Generator) -> None:
     look.headwear, look.headwear_color = kind, tuple(float(c) for c in color)
     look.headwear_fit = float(rng.uniform(0.03, 0.1) if kind != "hood" else rng.uniform(0.1, 0.3))
     # Front edge: a cap or hat on the forehead, a beanie down to near the brows, a hood's opening at the hairline.
+    # All four are drawn, so the draws after it do not depend on the kind.
     look.headwear_edge = float({"cap": rng.uniform(-0.8, -0.5), "beanie": rng.uniform(-0.7, -0.35),
                                 "brim": rng.uniform(-0.85, -0.55), "hood": rng.uniform(-0.95, -0.55)}[kind])
     look.brim = float(rng.uniform(0.45, 0.9) if kind == "cap" else rng.uniform(0.3, 1.1) if kind == "brim" else 0.0)
