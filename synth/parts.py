@@ -659,7 +659,7 @@ def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray,
 
     Real photos frame many faces in caps, knitted hats, brims and hoods, and a model that never saw
     one reads the frame as the face's outline when its crop is large (AFW, session 26: at twice the
-    labelled box, 23 % of faces read over 1.25x their size, renders none). cap / beanie / brim: a shell
+    labelled box, 23 % of faces read over 1.15x their size, renders none). cap / beanie / brim: a shell
     over the crown, look.headwear_fit over the hair, down to look.headwear_edge (head y) at the front
     and lower at the back; a cap has a peak in front, a brim hat a brim all round (look.brim, U). hood: a
     shell over the whole head and down to the shoulders, open over the face from the hairline down
