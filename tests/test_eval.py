@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from facemocap.cli import main
-from facemocap.tools.evaluate import (NOT_FOUND_NME, REGIONS, auc, half_of, head_turn, mirrored, plot_ced, read_set,
+from facemocap.tools.evaluate import (GROSS_NME, NOT_FOUND_NME, REGIONS, auc, half_of, head_turn, mirrored, plot_ced, read_set,
                                       score, shape_components, systematic_offsets)
 
 
@@ -189,6 +189,18 @@ def test_size_ratio_counts_faces_read_too_large():
     s = score(preds, gts)
     assert s.too_large == pytest.approx(2 / 3)
     assert s.size_ratio_median == pytest.approx(1.2)
+
+
+def test_gross_misses_are_counted_and_left_out_of_their_own_mean():
+    rng = np.random.default_rng(4)
+    gts = [face(rng) for _ in range(5)]
+    shifts = [0.0, 3.0, 6.0, 30.0]              # px, eye corners 60 px apart: 0, 5, 10 and 50 %
+    preds = [g + [d, 0.0] for g, d in zip(gts, shifts)] + [None]
+    s = score(preds, gts)
+    assert GROSS_NME == 0.25
+    assert s.gross == 2                          # the face 50 % off and the one not found
+    assert s.nme_mean_not_gross == pytest.approx((0 + 0.05 + 0.10) / 3)
+    assert s.nme_mean == pytest.approx((0 + 0.05 + 0.10 + 0.50 + NOT_FOUND_NME) / 5)
 
 
 def test_scaled_box_grows_about_its_centre():

@@ -28,6 +28,10 @@ REGIONS = {"jaw": range(0, 17), "brows": range(17, 27), "nose": range(27, 36),
 # 57 faces in these; the 57 turned ones carried 1.9 points of its mean.
 TURN_BUCKETS = {"frontal": (0.0, 0.1), "half": (0.1, 0.25), "turned": (0.25, float("inf"))}
 TOO_LARGE = 1.15
+# A face read this far off is another face, or the face at another size, not a less precise reading
+# (sessions 22-26: in detect mode a handful of such photos, 25-160 % each, moved AFW's mean by one
+# to two points between models whose labelled-box figures agreed within 0.15, so rules count them).
+GROSS_NME = 0.25
 # A real set split in two fixed halves, so that a choice can be made on one and reported on the other:
 # faces in order of sha256(id), even places "val", odd "test" (AFW: 169 / 168). From session 25, when
 # the model card's ship rules began to use AFW's validation half; the test half and the whole set only
@@ -45,6 +49,8 @@ class Score:
     nme_mean: float
     nme_median: float
     failure_rate: float            # share of faces with NME > FAILURE_NME (not-found faces included)
+    gross: int                     # faces with NME > GROSS_NME, not-found faces included
+    nme_mean_not_gross: float      # NME mean over the other faces (nan when there are none)
     auc: float                     # area under the cumulative error curve up to AUC_LIMIT, 0..1
     regions: dict[str, float]      # mean region NME over the faces found
     # What is left of the NME ("all" and each region, faces found) once each point's mean offset is
@@ -193,6 +199,8 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
+                 gross=int((arr > GROSS_NME).sum()),
+                 nme_mean_not_gross=float(arr[arr <= GROSS_NME].mean()) if (arr <= GROSS_NME).any() else float("nan"),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
                  offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
                  by_turn=score_by_turn(preds, gts, arr),
@@ -359,6 +367,8 @@ def format_score(s: Score, title: str) -> str:
              f"  faces {s.faces}, not found {s.not_found} (scored {NOT_FOUND_NME})",
              f"  NME mean {s.nme_mean * 100:.2f}%  median {s.nme_median * 100:.2f}%  "
              f"failure (>{FAILURE_NME * 100:.0f}%) {s.failure_rate * 100:.1f}%  AUC@{AUC_LIMIT} {s.auc:.3f}",
+             f"  gross misses (>{GROSS_NME * 100:.0f}% or not found) {s.gross}; NME mean without them "
+             f"{s.nme_mean_not_gross * 100:.2f}%",
              "  per region (faces found): " + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.regions.items())]
     if not np.isnan(s.too_large):
         lines.append(f"  read size / labelled (faces found): median {s.size_ratio_median:.3f}, "
