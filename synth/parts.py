@@ -14,6 +14,17 @@ def _unit(v):
     return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
 
 
+def _flat_samples(p, n, col, gloss: float, keep=None) -> Samples:
+    """Samples of a part given as grids (..., 3) of points, normals and colours, all one gloss; ``keep``
+    (a mask over the grid, or over the flattened grid) selects the samples that stay."""
+    p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
+    if keep is not None:
+        keep = np.ravel(keep)
+        p, n, col = p[keep], n[keep], col[keep]
+    return Samples(p.astype(np.float32), n.astype(np.float32), np.ascontiguousarray(col, np.float32),
+                   np.full(len(p), gloss, np.float32))
+
+
 def _grid_normals(p):
     """Outward normals of a (rows, cols, 3) grid with rows going down (y) and cols going right (theta)."""
     dr = np.gradient(p, axis=0)
@@ -596,10 +607,7 @@ def body_samples(head: HeadShape, look, spacing: float, y_max: float, cam_pos: n
             w = 1.0 if not bend else smoothstep(1.0, 2.0, p[..., 1])[..., None]
             n = n + w * (n @ turn.T - n)
             p = place(p, bend)
-        p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
-        keep = np.einsum("ij,ij->i", n, cam_pos - p) > 0
-        out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32), np.ascontiguousarray(col[keep], np.float32),
-                           np.full(int(keep.sum()), 0.2, np.float32)))
+        out.append(_flat_samples(p, n, col, 0.2, np.einsum("...k,...k->...", n, cam_pos - p) > 0))
     return out
 
 
@@ -629,12 +637,9 @@ def long_hair_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray
         edge = smoothstep(0.0, 0.15, np.abs(t) - a0)        # thinner at the front edge
         col = np.asarray(look.hair_color, np.float32)[None, None] * (1 + 0.25 * strands[..., None])
         col = col * (0.75 + 0.25 * edge[..., None])
-        p, n, col = p.reshape(-1, 3), n.reshape(-1, 3), col.reshape(-1, 3)
-        # Ends are ragged.
+        # Ends are ragged; both sides of the curtain can be seen.
         ragged = ys[:, None] + 0 * t < y_end - 0.12 * (1 + _noise(rng, shape, 14))   # uneven ends, no stray dots
-        keep = ragged.ravel()            # both sides of the curtain can be seen
-        out.append(Samples(p[keep].astype(np.float32), n[keep].astype(np.float32),
-                           np.ascontiguousarray(col[keep], np.float32), np.full(int(keep.sum()), 0.9, np.float32)))
+        out.append(_flat_samples(p, n, col, 0.9, ragged))
     return out
 
 
@@ -694,9 +699,7 @@ def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray,
     if kind == "cap":                                                     # seams between six panels
         seam = np.abs(np.sin(3 * theta)) < 0.03
         col = col * (1 - 0.25 * np.broadcast_to(seam, s.shape[:1] + seam.shape[1:])[..., None])
-    keep = (np.einsum("ijk,ijk->ij", n, cam_pos - p) > 0).ravel()
-    out = [Samples(p.reshape(-1, 3)[keep].astype(np.float32), n.reshape(-1, 3)[keep].astype(np.float32),
-                   np.ascontiguousarray(col.reshape(-1, 3)[keep], np.float32), np.full(int(keep.sum()), 0.1, np.float32))]
+    out = [_flat_samples(p, n, col, 0.1, np.einsum("ijk,ijk->ij", n, cam_pos - p) > 0)]
     if kind in ("cap", "brim") and look.brim > 0:
         edge = p[-1]                                                      # (n_t, 3) the shell's lower rim
         t = theta[0]
@@ -709,8 +712,7 @@ def headwear_samples(head: HeadShape, look, spacing: float, cam_pos: np.ndarray,
         pb = edge[None] + r * length[None, :, None] * out_dir[None]
         nb = _two_sided(pb, _grid_normals(pb), cam_pos)
         colb = _cloth(rng, pb.shape[:2], look) * 0.92
-        out.append(Samples(pb.reshape(-1, 3).astype(np.float32), nb.reshape(-1, 3).astype(np.float32),
-                           np.ascontiguousarray(colb.reshape(-1, 3), np.float32), np.full(pb.shape[0] * pb.shape[1], 0.1, np.float32)))
+        out.append(_flat_samples(pb, nb, colb, 0.1))
     return out
 
 
@@ -740,6 +742,4 @@ def _hood(head: HeadShape, look, spacing: float, cam_pos: np.ndarray, rng, thick
     col = _cloth(rng, p.shape[:2], look)
     col = col * (0.55 + 0.45 * smoothstep(0.0, 0.5, gap))[..., None]      # the inside is in the hood's shadow
     ragged = gap > 0.04 * _noise(rng, p.shape[:2], 10)                    # folds make the rim uneven
-    keep = ragged.ravel()
-    return [Samples(p.reshape(-1, 3)[keep].astype(np.float32), n.reshape(-1, 3)[keep].astype(np.float32),
-                    np.ascontiguousarray(col.reshape(-1, 3)[keep], np.float32), np.full(int(keep.sum()), 0.1, np.float32))]
+    return [_flat_samples(p, n, col, 0.1, ragged)]
