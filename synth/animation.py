@@ -69,7 +69,8 @@ class SyntheticFace:
         base = sample_face(rng)
         # A clean subject for end-to-end scoring: no occluders, no headwear, no distractors, soft light.
         self._base = replace(
-            base, scene=Scene(background="plain"), look=replace(base.look, headwear="none"), yaw=0.0, pitch=0.0, roll=0.0, camera_distance=8.0,
+            base, scene=Scene(background="plain"), look=replace(base.look, headwear="none"),
+            yaw=0.0, pitch=0.0, roll=0.0, camera_distance=8.0,
             lighting=replace(base.lighting, shadow=0.0, key=float(np.clip(base.lighting.key, 0.7, 1.0)),
                              ambient=float(np.clip(base.lighting.ambient, 0.35, 0.6)),
                              elevation=float(np.clip(base.lighting.elevation, 10, 50)),

@@ -197,10 +197,10 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     offsets, offset_free = systematic_offsets([preds[i] for i in found], [gts[i] for i in found])
     from facemocap.server.crop import face_side
     ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
+    fine = arr[arr <= GROSS_NME]
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
-                 gross=int((arr > GROSS_NME).sum()),
-                 nme_mean_not_gross=float(arr[arr <= GROSS_NME].mean()) if (arr <= GROSS_NME).any() else float("nan"),
+                 gross=len(arr) - len(fine), nme_mean_not_gross=float(fine.mean()) if len(fine) else float("nan"),
                  auc=auc(arr), regions={k: float(np.mean(v)) if v else float("nan") for k, v in regions.items()},
                  offset_free=offset_free, mean_offsets=np.round(offsets, 5).tolist(),
                  by_turn=score_by_turn(preds, gts, arr),
