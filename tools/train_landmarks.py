@@ -48,6 +48,9 @@ detail = 0.0                  # share of crops whose local contrast is scaled (`
                               # edges are crisper than real ones (a jaw is a weak edge on a photo, session 4)
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
+head = "fc"                   # "fc": one layer over the whole S/16 map; "local": per point, a score per S/8 cell
+                              # and each cell's own offset to it (LandmarkNet); fine-tuning can swap the head
+local_weight = 1.0            # weight of the local head's cell losses (local_head_loss)
 threads = 2                   # torch threads (the machine has 2 cores)
 eval_every_s = 150.0
 ckpt_every_s = 180.0
@@ -85,18 +88,56 @@ class Residual(nn.Module):
         return F.relu(x + self.body(x))
 
 
+class LocalHead(nn.Module):
+    """Per point, a score for every cell of the S/8 grid and each cell's own estimate of where the point
+    is (its centre plus an offset, in cells); the point is the score-weighted mean of the estimates.
+
+    Why: a fully connected layer over the whole map reads real faces' expressions at about half their
+    size (Session 25 in docs/model.md), a regression toward the mean shape; here each point is placed by
+    the cells that see it. The S/16 features (the whole face in view) are brought up to S/8 and added to
+    the S/8 ones (a feature-pyramid step). Soft weighting rather than the best cell keeps the output
+    smooth from frame to frame when two neighbouring cells score alike (argmax would jump).
+    """
+
+    def __init__(self, c_mid: int, c_end: int, n_cells: int, n_points: int):
+        super().__init__()
+        self.lateral = conv_bn(c_end, c_mid, 1)
+        self.fuse = separable(c_mid, c_mid)
+        self.out = nn.Conv2d(c_mid, 3 * n_points, 1)
+        self.n_points, self.n_cells = n_points, n_cells
+        ij = (torch.arange(n_cells, dtype=torch.float32) + 0.5) / n_cells
+        gy, gx = torch.meshgrid(ij, ij, indexing="ij")
+        self.register_buffer("centres", torch.stack([gx.flatten(), gy.flatten()], 1))   # (cells², 2), 0..1
+        nn.init.normal_(self.out.weight, std=1e-3)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, s8: torch.Tensor, s16: torch.Tensor):
+        """-> points (N, P, 2), cell logits (N, P, cells²), each cell's estimate (N, P, cells², 2)."""
+        up = F.interpolate(self.lateral(s16), scale_factor=2.0, mode="nearest")
+        y = self.out(self.fuse(s8 + up)).flatten(2)                    # (N, 3P, cells²)
+        p = self.n_points
+        logits = y[:, :p]
+        offsets = torch.stack([y[:, p:2 * p], y[:, 2 * p:]], -1)       # (N, P, cells², 2), in cells
+        estimates = self.centres + offsets / self.n_cells
+        points = (torch.softmax(logits, -1).unsqueeze(-1) * estimates).sum(2)
+        return points, logits, estimates
+
+
 class LandmarkNet(nn.Module):
     """Gray crop -> 68 points (crop-normalised, 0..1) and a face-in-crop confidence logit.
 
-    Four stride-2 stages bring S to S/16; the points come from a fully connected layer over the
-    whole final feature map (keeps where things are, unlike global pooling), as an offset from the
-    mean training shape. The confidence comes from pooled features.
+    Four stride-2 stages bring S to S/16. The points come from one of two heads: ``fc``, a fully
+    connected layer over the whole final feature map (keeps where things are, unlike global pooling),
+    as an offset from the mean training shape; or ``local`` (LocalHead), cells of the S/8 grid that
+    each place the points they see. The confidence comes from pooled features.
     """
 
     def __init__(self, input_size: int = 80, width: float = 1.0, mean_shape: np.ndarray | None = None,
-                 n_points: int = 68, extra: int = 0):
+                 n_points: int = 68, extra: int = 0, head: str = "fc"):
         super().__init__()
-        self.input_size, self.width, self.extra = input_size, width, extra
+        if head not in ("fc", "local"):
+            raise ValueError(f"head must be 'fc' or 'local', not {head!r}")
+        self.input_size, self.width, self.extra, self.head = input_size, width, extra, head
         c = [max(8, int(round(x * width))) for x in (16, 32, 64, 128, 256)]
         self.features = nn.Sequential(
             conv_bn(1, c[0], 3, 2),
@@ -110,28 +151,50 @@ class LandmarkNet(nn.Module):
         self.extra_mid = nn.Sequential(*[Residual(c[2]) for _ in range(extra)])
         self.extra_end = nn.Sequential(*[Residual(c[4]) for _ in range(extra)])
         n = input_size // 16
-        self.squeeze = conv_bn(c[4], 48, 1)
         self.n_points = n_points
-        self.points = nn.Linear(48 * n * n, 2 * n_points)
+        if head == "fc":
+            self.squeeze = conv_bn(c[4], 48, 1)
+            self.points = nn.Linear(48 * n * n, 2 * n_points)
+            nn.init.normal_(self.points.weight, std=1e-3)
+            nn.init.zeros_(self.points.bias)
+        else:
+            self.local = LocalHead(c[2], c[4], input_size // 8, n_points)
         self.conf = nn.Sequential(nn.Linear(c[4], 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
         shape = np.full((n_points, 2), 0.5, np.float32) if mean_shape is None else mean_shape
         self.register_buffer("mean_shape", torch.as_tensor(shape, dtype=torch.float32).reshape(2 * n_points))
-        nn.init.normal_(self.points.weight, std=1e-3)
-        nn.init.zeros_(self.points.bias)
+
+    def _rebuilt(self, extra: int, head: str) -> tuple["LandmarkNet", list[str]]:
+        net = LandmarkNet(self.input_size, self.width, n_points=self.n_points, extra=extra, head=head)
+        state = {k: v for k, v in self.state_dict().items() if head == self.head or not k.startswith(("squeeze.", "points.", "local."))}
+        missing, unexpected = net.load_state_dict(state, strict=False)
+        if unexpected:
+            raise ValueError(f"cannot rebuild the net: {unexpected[:3]} have no place")
+        return net, missing
 
     def grown(self, extra: int) -> "LandmarkNet":
         """This net with ``extra`` residual blocks per place (more depth, the same function at first)."""
-        net = LandmarkNet(self.input_size, self.width, n_points=self.n_points, extra=extra)
-        missing, unexpected = net.load_state_dict(self.state_dict(), strict=False)
-        if unexpected or not all(k.startswith("extra_") for k in missing):
+        net, missing = self._rebuilt(extra, self.head)
+        if not all(k.startswith("extra_") for k in missing):
             raise ValueError(f"cannot grow a net with {self.extra} extra blocks to {extra}")
         return net
 
+    def with_head(self, head: str) -> "LandmarkNet":
+        """This net's features and confidence under a new, untrained ``head`` (a fine-tune's start)."""
+        return self._rebuilt(self.extra, head)[0]
+
+    def forward_maps(self, x: torch.Tensor):
+        """-> points (N, P, 2), confidence logit (N, 1), and the local head's cell logits and estimates
+        (None, None for the fc head)."""
+        s8 = self.extra_mid(self.features[:5](x))     # stem and the blocks down to S/8 (64 channels)
+        f = self.extra_end(self.features[5:](s8))
+        if self.head == "fc":
+            pts, logits, estimates = self.mean_shape + self.points(self.squeeze(f).flatten(1)), None, None
+        else:
+            pts, logits, estimates = self.local(s8, f)
+        return pts.reshape(-1, self.n_points, 2), self.conf(f.mean((2, 3))), logits, estimates
+
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        s8 = self.features[:5](x)                 # stem and the blocks down to S/8 (64 channels)
-        f = self.extra_end(self.features[5:](self.extra_mid(s8)))
-        pts = self.mean_shape + self.points(self.squeeze(f).flatten(1))
-        return pts.view(-1, self.n_points, 2), self.conf(f.mean((2, 3)))
+        return self.forward_maps(x)[:2]
 
 
 class Exported(nn.Module):
@@ -155,6 +218,27 @@ def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float,
     if point_weight is not None:
         return (loss * point_weight[None, :, None]).sum(dim=(1, 2)) / (2 * point_weight.sum())
     return loss.mean(dim=(1, 2))
+
+
+def local_head_loss(logits: torch.Tensor, estimates: torch.Tensor, target: torch.Tensor, centres: torch.Tensor,
+                    size: int, w: float, eps: float, point_weight: torch.Tensor) -> torch.Tensor:
+    """Per sample: the local head's cell losses (LocalHead), beside the wing loss on its points.
+
+    Scores: KL divergence from a Gaussian over the cells around the true point (sigma 0.75 cells, so
+    that neighbouring cells share the score and the soft mean moves smoothly). Estimates: the wing loss
+    of each cell's own estimate, weighted by closeness (sigma 1 cell), so every cell that may carry weight
+    places the point, not only the one it falls in.
+    """
+    n_cells = math.isqrt(centres.shape[0])
+    d2 = ((centres[None, None] - target[:, :, None]) * n_cells).pow(2).sum(-1)     # (N, P, cells²), in cells²
+    q = torch.softmax(-d2 / (2 * 0.75 ** 2), -1)
+    kl = (q * (torch.log(q.clamp_min(1e-12)) - torch.log_softmax(logits, -1))).sum(-1)
+    near = torch.softmax(-d2 / 2.0, -1)      # (a softmax: a point far outside the crop still has weights)
+    d = ((estimates - target[:, :, None]) * size).abs()
+    c = w - w * math.log(1 + w / eps)
+    per_cell = torch.where(d < w, w * torch.log1p(d / eps), d - c).mean(-1)
+    placed = (per_cell * near).sum(-1)
+    return ((kl + placed) * point_weight).sum(1) / point_weight.sum()
 
 
 # What differs between the two tasks (the dataset's "task"): the face model's 68 points, or one eye's
@@ -345,7 +429,7 @@ def configure(argv: list[str]) -> dict:
 def net_from_state(state: dict) -> LandmarkNet:
     """The network a checkpoint (``save``) holds: its shape from the run's config, then its weights."""
     net = LandmarkNet(state["input_size"], state["config"]["width"], n_points=TASKS[state.get("task", "face")]["n_points"],
-                      extra=state["config"].get("extra", 0))
+                      extra=state["config"].get("extra", 0), head=state["config"].get("head", "fc"))
     net.load_state_dict(state["model"])
     return net
 
@@ -400,12 +484,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"fine-tuning from {cfg['init']} (step {start['step']}, {start['elapsed'] / 60:.1f} min)", flush=True)
     else:
         positives = train["conf"] > 0.5
-        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"], cfg["extra"])
+        net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"], cfg["extra"],
+                          cfg["head"])
         state, step, elapsed, seen = None, 0, 0.0, 0
     if state is None and cfg["extra"] > net.extra:             # (a resumed run keeps its shape)
         print(f"growing the net: {net.extra} -> {cfg['extra']} residual blocks at S/8 and S/16", flush=True)
         net = net.grown(cfg["extra"])
-    cfg["width"], cfg["extra"] = net.width, net.extra          # the shape a resume or export rebuilds
+    if state is None and cfg["head"] != net.head:
+        print(f"new head: {net.head} -> {cfg['head']} (features and confidence kept, the head untrained)", flush=True)
+        net = net.with_head(cfg["head"])
+    cfg["width"], cfg["extra"], cfg["head"] = net.width, net.extra, net.head   # the shape a resume or export rebuilds
     net = net.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg["lr"], weight_decay=cfg["weight_decay"])
     if state is not None:
@@ -451,10 +539,13 @@ def main(argv: list[str] | None = None) -> int:
         idx = rng.integers(0, len(train["images"]), cfg["batch_size"])
         conf_t = train["conf"][idx]
         images, points = augmented(idx, rng)
-        pred, logit = net(to_tensor(images))
+        pred, logit, cell_logits, estimates = net.forward_maps(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
         lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"], point_weight)
+        if cell_logits is not None:
+            lm = lm + cfg["local_weight"] * local_head_loss(cell_logits, estimates, target, net.local.centres, size,
+                                                            cfg["wing_w"], cfg["wing_eps"], point_weight)
         if cfg["lid_weight"]:
             lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * size, target * size, cfg["wing_eps"], lids)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
