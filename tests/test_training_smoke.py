@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch", reason="training needs the train extra (pip
 
 from facemocap.server.landmarks import LandmarkModel  # noqa: E402
 from facemocap.tools import export_onnx, render_dataset, train_landmarks  # noqa: E402
-from facemocap.tools.train_landmarks import FLIP_68, augment, hflip, wing_loss  # noqa: E402
+from facemocap.tools.train_landmarks import FLIP_68, augment, hflip, local_head_loss, wing_loss  # noqa: E402
 
 
 def test_flip_table_mirrors_left_and_right():
@@ -101,6 +101,51 @@ def test_wing_loss_is_zero_at_the_target_and_grows():
     assert wing_loss(t, t, 10, 2).item() == 0
     small, large = (wing_loss(t + d, t, 10, 2).item() for d in (0.5, 20.0))
     assert 0 < small < large
+
+
+def test_the_local_head_loss_is_zero_at_the_truth_and_grows_away_from_it():
+    centres = train_landmarks.LocalHead(8, 16, 10, 2).centres          # (100, 2), cell centres in 0..1
+    target = torch.tensor([[[0.33, 0.61], [1.08, -0.05]]])            # the second point outside the crop
+    d2 = ((centres[None, None] - target[:, :, None]) * 10).pow(2).sum(-1)
+    best_logits = -d2 / (2 * 0.75 ** 2)                                # the Gaussian the scores are taught
+    exact = target[:, :, None].expand(1, 2, 100, 2)
+    weights = torch.ones(2)
+    loss = lambda logits, est: local_head_loss(logits, est, target, centres, 80, 10.0, 2.0, weights).item()
+    assert loss(best_logits, exact) == pytest.approx(0.0, abs=1e-5)
+    assert loss(torch.zeros_like(best_logits), exact) > 0.5           # scores spread over every cell
+    off = loss(best_logits, exact + 1 / 80)                            # every estimate a pixel off
+    assert 0 < off < loss(best_logits, exact + 5 / 80)
+    far = torch.tensor([[[4.0, -3.0]]])          # a negative crop's points, far outside: finite (was 0/0 once)
+    assert np.isfinite(local_head_loss(torch.zeros(1, 1, 100), far[:, :, None].expand(1, 1, 100, 2), far, centres,
+                                       80, 10.0, 2.0, torch.ones(1)).item())
+
+
+def test_a_local_head_fine_tuned_from_the_shipped_model_exports_and_converts_back(tmp_path):
+    """--head=local: the shipped model's features and confidence under the local head, trained a few
+    steps, exported (the decoding inside the graph, so the runtime is unchanged), read back for a
+    later fine-tune, and run by the product."""
+    from facemocap.server.landmarks import default_model_path
+    import onnxruntime as ort
+    data, run = tmp_path / "data", tmp_path / "run"
+    render_dataset.main(["--out", str(data), "--count", "4", "--val-count", "2", "--workers", "1"])
+    train_landmarks.main([f"--data={data}", f"--out={run}", f"--init={default_model_path()}", "--head=local",
+                          "--batch_size=8", "--eval_every_s=1e9", "--max_steps=3"])
+    state = torch.load(run / "ckpt.pt", weights_only=False)
+    assert state["config"]["head"] == "local" and any(k.startswith("local.") for k in state["model"])
+    assert not any(k.startswith("points.") for k in state["model"])
+    card = export_onnx.export(run / "ckpt.pt", run / "lm.onnx")
+    assert card["onnx_vs_torch_max_abs"] < export_onnx.TOLERANCE and card["params"] < 429_577
+    rng = np.random.default_rng(3)
+    back = export_onnx.net_from_onnx(run / "lm.onnx", torch.from_numpy(rng.normal(0, 1, (16, 1, 80, 80)).astype(np.float32)))
+    x = rng.normal(0, 1, (4, 1, 80, 80)).astype(np.float32)
+    want_pts, want_conf = ort.InferenceSession(str(run / "lm.onnx")).run(None, {"image": x})
+    with torch.no_grad():
+        pts, conf = train_landmarks.Exported(back.eval())(torch.from_numpy(x))
+    assert back.head == "local" and back.extra == 2
+    assert np.abs(pts.numpy() - want_pts).max() < 1e-4 and np.abs(conf.numpy() - want_conf).max() < 1e-4
+    result = LandmarkModel.load(run / "lm.onnx").predict(
+        np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8), (80, 60), 90.0, 0.0)
+    assert result.points.shape == (68, 2) and np.isfinite(result.points).all()
 
 
 def test_render_train_resume_export_load(tmp_path):

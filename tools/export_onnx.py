@@ -104,7 +104,9 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
     return card
 
 
-BASE_CONVS = 18   # convolutions of a LandmarkNet without extra blocks: stem, 8 separable blocks (2 each), squeeze
+# Convolutions of a LandmarkNet without extra blocks: stem and 8 separable blocks (2 each), then the head's:
+# fc, the squeeze; local, the lateral, the fuse block (2) and the output (the one without a BatchNorm).
+BASE_CONVS = {"fc": 18, "local": 21}
 
 
 def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
@@ -124,12 +126,14 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
             weights[node.output[0]] = weights[node.input[0]]
     meta = {p.key: p.value for p in model.metadata_props}
     convs = [n for n in model.graph.node if n.op_type == "Conv"]
-    n_points = weights["net.mean_shape"].size // 2
+    head = "fc" if "net.points.weight" in weights else "local"
+    # (the local head does not use the mean shape, so the exporter drops it from the graph)
+    n_points = weights["net.mean_shape"].size // 2 if head == "fc" else weights["net.local.out.weight"].shape[0] // 3
     first = weights[convs[0].input[1]].shape[0]
-    extra, rest = divmod(len(convs) - BASE_CONVS, 4)      # a Residual block has 2 convs, at 2 places
+    extra, rest = divmod(len(convs) - BASE_CONVS[head], 4)      # a Residual block has 2 convs, at 2 places
     if rest or extra < 0:
         raise ValueError(f"{path}: {len(convs)} convolutions is not a LandmarkNet")
-    net = LandmarkNet(int(meta["facemocap.input_size"]), first / 16, n_points=n_points, extra=extra)
+    net = LandmarkNet(int(meta["facemocap.input_size"]), first / 16, n_points=n_points, extra=extra, head=head)
     bn_after = {m: b for m, b in zip(net.modules(), list(net.modules())[1:])
                 if isinstance(m, torch.nn.Conv2d) and isinstance(b, torch.nn.BatchNorm2d)}
     order = []                                                 # the convolutions in the order they run
@@ -140,9 +144,11 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
         h.remove()
     pairs = [(conv, bn_after[conv]) for conv in order]
     state = net.state_dict()
-    for name in ("net.mean_shape", "net.points.weight", "net.points.bias", "net.conf.0.weight", "net.conf.0.bias",
-                 "net.conf.2.weight", "net.conf.2.bias"):
-        state[name[len("net."):]] = torch.from_numpy(weights[name].copy())
+    unfolded = {"fc": ("net.points.weight", "net.points.bias"), "local": ("net.local.out.weight", "net.local.out.bias")}
+    for name in (*unfolded[head], "net.conf.0.weight", "net.conf.0.bias", "net.conf.2.weight", "net.conf.2.bias",
+                 "net.mean_shape"):
+        if name in weights:
+            state[name[len("net."):]] = torch.from_numpy(weights[name].copy())
     net.load_state_dict(state)
 
     def calibrate(bn, inputs):     # runs as the calibration batch reaches this BatchNorm
