@@ -420,7 +420,11 @@ def sample_look(rng: np.random.Generator) -> Look:
         hair_volume=float(rng.uniform(0.0, 0.35)), hairline=float(rng.uniform(-0.95, -0.62)),
         hair_recess=float(rng.uniform(0.0, 0.3)), hair_length=float(rng.uniform(0.6, 3.0)), hair_open=float(rng.uniform(68, 100)), sideburns=float(rng.uniform(0.3, 1.2)), facial_hair=fh,
         iris_color=tuple(np.asarray(_IRIS[rng.integers(len(_IRIS))]) * rng.uniform(0.7, 1.2)),
-        iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)), sclera=float(rng.uniform(0.75, 1.0)),
+        iris_size=float(rng.uniform(0.9, 1.1)), pupil=float(rng.uniform(0.3, 0.55)),
+        # Real whites are dim: the 90th-percentile gray inside AFW's open eyes over a cheek patch below is
+        # 0.53 / 0.90 / 1.24 (p10 / median / p90, validation half); U(0.75, 1.0) rendered 0.84 / 1.13 / 1.89,
+        # this range 0.63 / 0.94 / 1.35 (session 27, docs/model.md). One draw, as before: the rest is unchanged.
+        sclera=float(rng.uniform(0.2, 0.6)),
         teeth_show=float(rng.uniform(0.2, 1.2)), neck_width=float(rng.uniform(0.85, 1.15)),
         shirt_color=tuple(rng.uniform(0.05, 0.9, 3)),
         # Real necks show 0.5-1.5 U of skin below the chin, in a shadow of varying depth (often

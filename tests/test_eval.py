@@ -203,6 +203,26 @@ def test_gross_misses_are_counted_and_left_out_of_their_own_mean():
     assert s.nme_mean == pytest.approx((0 + 0.05 + 0.10 + 0.50 + NOT_FOUND_NME) / 5)
 
 
+def test_open_eyes_read_narrow_are_counted():
+    from facemocap.server.features import raw_measures
+    from facemocap.tools.evaluate import EYE_NARROW, EYE_OPEN
+    rng = np.random.default_rng(5)
+    gts = [face(rng) for _ in range(3)]
+    for g in gts:                               # both eyes open: lids 6 px apart over 60 px of corners
+        for upper, lower in ((37, 41), (38, 40), (43, 47), (44, 46)):
+            g[upper], g[lower] = (g[upper, 0], g[36, 1] - 3.0), (g[upper, 0], g[36, 1] + 3.0)
+    gts[2][[43, 44, 47, 46], 1] = gts[2][36, 1]  # the third face's left eye labelled shut: not counted
+    preds = [g.copy() for g in gts]
+    for upper, lower in ((43, 47), (44, 46)):    # the first face's left eye read at a third of its opening
+        preds[0][upper, 1], preds[0][lower, 1] = gts[0][36, 1] - 1.0, gts[0][36, 1] + 1.0
+    preds[1][[37, 38], 1] -= 0.5                 # the second face's right eye read a little wider
+    assert raw_measures(gts[0])["openL"] >= EYE_OPEN > raw_measures(gts[2])["openL"]
+    s = score(preds + [None], gts + [face(rng)])   # a face not found has no eyes to count
+    assert s.eyes_open == 5
+    assert s.eyes_read_narrow == pytest.approx(1 / 5) and 1 / 3 < EYE_NARROW
+    assert s.eye_opening_ratio == pytest.approx(1.0)       # median of 1/3, 1, 1, 1.083, 1
+
+
 def test_scaled_box_grows_about_its_centre():
     from facemocap.tools.evaluate import scaled_box
     assert scaled_box((10, 20, 30, 60), 1.5) == (5.0, 10.0, 35.0, 70.0)

@@ -84,7 +84,8 @@ def register(sub) -> None:
                        description="Run the product's image -> landmarks path over SET_DIR/annotations.jsonl "
                                    "and report NME (by outer-eye-corner distance) mean/median, failure rate "
                                    "(NME > 8%), AUC@0.08, faces not found (scored 0.5), gross misses (NME > 25%) and "
-                                   "the mean without them, per-region errors.")
+                                   "the mean without them, per-region errors, and how open the open eyes are read (the share "
+                                   "read under 0.6x their labelled opening).")
     p.add_argument("set_dir", metavar="SET_DIR", help="folder with annotations.jsonl (e.g. ../shared/data/faces-afw)")
     p.add_argument("--box-mode", choices=("detect", "gt"), default="detect",
                    help="detect: the product finds the face; gt: crop from the annotated box")

@@ -32,6 +32,10 @@ TOO_LARGE = 1.15
 # (sessions 22-26: in detect mode a handful of such photos, 25-160 % each, moved AFW's mean by one
 # to two points between models whose labelled-box figures agreed within 0.15, so rules count them).
 GROSS_NME = 0.25
+# An eye labelled at least this open (lid gap over the outer-eye-corner distance, features.raw_measures)
+# is an open eye; one read under EYE_NARROW of its labelled opening is read (half) shut. Session 27: on
+# AFW the packaged eye stage read 38 % of open eyes so, and real clips' open eyes then flicker shut.
+EYE_OPEN, EYE_NARROW = 0.04, 0.6
 # A real set split in two fixed halves, so that a choice can be made on one and reported on the other:
 # faces in order of sha256(id), even places "val", odd "test" (AFW: 169 / 168). From session 25, when
 # the model card's ship rules began to use AFW's validation half; the test half and the whole set only
@@ -69,6 +73,11 @@ class Score:
     # Along the labels' first principal shape components (``shape_components``), how much of each the
     # readings carry: slope and correlation of read on labelled score, and the share of the error.
     components: list[dict] = field(default_factory=list)
+    # The open eyes (labelled opening >= EYE_OPEN) of the faces found: how many, the median of read over
+    # labelled opening, and the share read under EYE_NARROW of it.
+    eyes_open: int = 0
+    eye_opening_ratio: float = float("nan")
+    eyes_read_narrow: float = float("nan")
     per_face: list[float] = field(repr=False, default_factory=list)
 
     def as_dict(self, per_face: bool = False) -> dict:
@@ -198,6 +207,7 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
     from facemocap.server.crop import face_side
     ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
     fine = arr[arr <= GROSS_NME]
+    eyes = eye_openings([preds[i] for i in found], [gts[i] for i in found])
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  gross=len(arr) - len(fine), nme_mean_not_gross=float(fine.mean()) if len(fine) else float("nan"),
@@ -207,7 +217,19 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
                  size_ratio_median=float(np.median(ratios)) if found else float("nan"),
                  too_large=float((ratios > TOO_LARGE).mean()) if found else float("nan"),
                  components=shape_components([preds[i] for i in found], [gts[i] for i in found]),
+                 eyes_open=len(eyes), eye_opening_ratio=float(np.median(eyes)) if len(eyes) else float("nan"),
+                 eyes_read_narrow=float((eyes < EYE_NARROW).mean()) if len(eyes) else float("nan"),
                  per_face=[float(v) for v in arr])
+
+
+def eye_openings(preds: list[np.ndarray], gts: list[np.ndarray]) -> np.ndarray:
+    """Read over labelled lid opening (``features.raw_measures`` openL / openR) of every eye labelled open."""
+    from facemocap.server.features import raw_measures
+    out = []
+    for pred, gt in zip(preds, gts):
+        read, label = raw_measures(pred), raw_measures(gt)
+        out += [read[k] / label[k] for k in ("openL", "openR") if label[k] >= EYE_OPEN]
+    return np.array(out)
 
 
 def score_by_turn(preds: list[np.ndarray | None], gts: list[np.ndarray], nmes: np.ndarray) -> dict[str, dict]:
@@ -378,6 +400,9 @@ def format_score(s: Score, title: str) -> str:
                   + "  ".join(f"{k} {v * 100:.2f}%" for k, v in s.offset_free.items()),
                   "  largest mean offsets (x along the eyes, y down the face, % of their distance): "
                   + _largest_offsets(s.mean_offsets, 3)]
+    if s.eyes_open:
+        lines.append(f"  open eyes (labelled opening >= {EYE_OPEN:g}) {s.eyes_open}: read / labelled opening median "
+                     f"{s.eye_opening_ratio:.2f}, read under {EYE_NARROW:g}x {s.eyes_read_narrow * 100:.1f}%")
     if s.components:
         lines.append("  along the labels' shape components (shape_components), read / labelled slope, error share: "
                      + "  ".join(f"{k + 1} (points {','.join(map(str, c['points']))}) {c['slope']:.2f} {c['error_share'] * 100:.0f}%"
