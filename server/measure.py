@@ -28,6 +28,16 @@ FRONTAL_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")
 
 # --- filters ---------------------------------------------------------------------------------------
 
+def _pipeline(args, **options):
+    """The live pipeline a measurement runs: one thread, ``--model`` and ``--eye-model`` (default: the packaged ones)."""
+    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.server.pipeline import Pipeline, PipelineOptions
+    model = None
+    if getattr(args, "eye_model", None):
+        model = LandmarkModel.load(args.model, eyes=False if args.eye_model == "none" else Path(args.eye_model))
+    return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
+
+
 def _face(iod: float = 100.0) -> np.ndarray:
     from facemocap.server.placeholder import mean_face_crop
     p = mean_face_crop().astype(np.float64)
@@ -77,7 +87,6 @@ def cmd_jitter(args) -> None:
     frame): per filter, the RMS frame-to-frame motion and the RMS spread of the published landmarks
     around their mean, in px and in eye-corner distances (the model's own jitter, then filtered)."""
     import cv2
-    from facemocap.server.pipeline import Pipeline, PipelineOptions
     from facemocap.synth import SyntheticFace
     stills = {"synthetic frame 0": SyntheticFace(width=640, height=480, fps=30, seed=0).frame(0)[0]}
     real = SHARED_VIDEOS / "d18.mp4"
@@ -86,7 +95,7 @@ def cmd_jitter(args) -> None:
     rng = np.random.default_rng(0)
     for label, still in stills.items():
         for name in ("none", "kalman", "one_euro"):
-            pipeline = Pipeline(PipelineOptions(threads=1, filter=name, model_path=args.model))
+            pipeline = _pipeline(args, filter=name)
             pts = []
             for i in range(args.frames):
                 noisy = np.clip(still + rng.normal(0, args.sigma, still.shape), 0, 255).astype(np.uint8)
@@ -147,11 +156,10 @@ def _one_core() -> str:
 
 def cmd_pipeline(args) -> None:
     """Per-stage processing time of tracked frames on one core: a real clip padded to 640x480."""
-    from facemocap.server.pipeline import Pipeline, PipelineOptions
     pinned = _one_core()
     clip = Path(args.clip) if args.clip else SHARED_VIDEOS / "d18.mp4"
     frames = list(_frames(clip, (640, 480)))
-    pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model, clock=args.clock))
+    pipeline = _pipeline(args, clock=args.clock)
     rows = []
     for rep in range(args.repeat):
         for i, image in enumerate(frames):
@@ -213,13 +221,12 @@ def clip_report(pipeline, path: Path) -> dict:
 
 def cmd_clips(args) -> None:
     """Face-present rate on the frontal clips; acquisitions and no-face runs on the Hamilton clip."""
-    from facemocap.server.pipeline import Pipeline, PipelineOptions
     for name in (*FRONTAL_CLIPS, "d13", "short_hamilton_clip"):
         path = SHARED_VIDEOS / f"{name}.mp4"
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
-        pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
+        pipeline = _pipeline(args)
         report = clip_report(pipeline, path)
         print(json.dumps({"clip": name, **report}))
 
@@ -432,12 +439,11 @@ def _process_points(pipeline, points: np.ndarray, size, t_ns: int):
 
 
 def cmd_synthetic(args) -> None:
-    from facemocap.server.pipeline import Pipeline, PipelineOptions
     from facemocap.synth import SyntheticFace
     face = SyntheticFace(width=640, height=480, fps=30, seed=args.seed)
     frames = args.loops * face.frames
     for name in args.filters.split(","):
-        pipeline = Pipeline(PipelineOptions(threads=1, filter=name, model_path=args.model))
+        pipeline = _pipeline(args, filter=name)
         report = synthetic_report(pipeline, face, frames, truth_points=args.truth_points)
         print(json.dumps({"filter": name, "seed": args.seed, "points": "truth" if args.truth_points else "model",
                           **report}))
@@ -469,17 +475,16 @@ def clip_events_report(pipeline, path: Path, episodes) -> dict:
 
 def cmd_events(args) -> None:
     """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults)."""
-    from facemocap.server.pipeline import Pipeline, PipelineOptions
     from facemocap.synth import SyntheticFace
     for name, episodes in CLIP_EVENTS.items():
         path = SHARED_VIDEOS / f"{name}.mp4"
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
-        pipeline = Pipeline(PipelineOptions(threads=1, model_path=args.model))
+        pipeline = _pipeline(args)
         print(json.dumps({"clip": name, **clip_events_report(pipeline, path, episodes)}))
     face = SyntheticFace(width=640, height=480, fps=30, seed=0)
-    report = synthetic_report(Pipeline(PipelineOptions(threads=1, model_path=args.model)), face, face.frames)
+    report = synthetic_report(_pipeline(args), face, face.frames)
     print(json.dumps({"clip": "synthetic", **{k: report[k] for k in (
         "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}))
 
@@ -490,6 +495,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m facemocap.server.measure", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", help="ONNX landmark model (default: the packaged one)")
+    parser.add_argument("--eye-model", help="ONNX eye model (default: the packaged one; none: off)")
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("filters")
     p.add_argument("--noise", type=float, default=1.0, help="landmark noise, px per coordinate")

@@ -67,9 +67,10 @@ class SyntheticFace:
         self.render_scale = float(render_scale) if render_scale else min(0.5, 96.0 / self.face_px)
         rng = np.random.default_rng([self.seed, 7])
         base = sample_face(rng)
-        # A clean subject for end-to-end scoring: no occluders, no headwear, no distractors, soft light.
+        # A clean subject for end-to-end scoring: no occluders, no headwear, no distractors, soft light,
+        # bright whites (training renders' whites are as dim as real ones, Look.sclera).
         self._base = replace(
-            base, scene=Scene(background="plain"), look=replace(base.look, headwear="none"),
+            base, scene=Scene(background="plain"), look=replace(base.look, headwear="none", sclera=0.9),
             yaw=0.0, pitch=0.0, roll=0.0, camera_distance=8.0,
             lighting=replace(base.lighting, shadow=0.0, key=float(np.clip(base.lighting.key, 0.7, 1.0)),
                              ambient=float(np.clip(base.lighting.ambient, 0.35, 0.6)),
