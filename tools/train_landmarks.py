@@ -155,13 +155,14 @@ class LandmarkNet(nn.Module):
         if head == "fc":
             self.squeeze = conv_bn(c[4], 48, 1)
             self.points = nn.Linear(48 * n * n, 2 * n_points)
-            nn.init.normal_(self.points.weight, std=1e-3)
-            nn.init.zeros_(self.points.bias)
         else:
             self.local = LocalHead(c[2], c[4], input_size // 8, n_points)
         self.conf = nn.Sequential(nn.Linear(c[4], 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
         shape = np.full((n_points, 2), 0.5, np.float32) if mean_shape is None else mean_shape
         self.register_buffer("mean_shape", torch.as_tensor(shape, dtype=torch.float32).reshape(2 * n_points))
+        if head == "fc":     # (after the confidence's init, as before the local head: a seed gives the same net)
+            nn.init.normal_(self.points.weight, std=1e-3)
+            nn.init.zeros_(self.points.bias)
 
     def _rebuilt(self, extra: int, head: str) -> tuple["LandmarkNet", list[str]]:
         net = LandmarkNet(self.input_size, self.width, n_points=self.n_points, extra=extra, head=head)
