@@ -26,8 +26,6 @@ SHARED_VIDEOS = Path(__file__).resolve().parents[1].parent / "shared" / "data" /
 FRONTAL_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")
 
 
-# --- filters ---------------------------------------------------------------------------------------
-
 def _pipeline(args, **options):
     """The live pipeline a measurement runs: one thread, ``--model`` and ``--eye-model`` (default: the packaged ones)."""
     from facemocap.server.landmarks import LandmarkModel
@@ -37,6 +35,8 @@ def _pipeline(args, **options):
         model = LandmarkModel.load(args.model, eyes=False if args.eye_model == "none" else Path(args.eye_model))
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
 
+
+# --- filters ---------------------------------------------------------------------------------------
 
 def _face(iod: float = 100.0) -> np.ndarray:
     from facemocap.server.placeholder import mean_face_crop

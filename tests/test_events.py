@@ -35,3 +35,15 @@ def test_every_blink_of_a_real_clip_is_reported_once(shared_data):
     report = clip_events_report(Pipeline(PipelineOptions(threads=1)), shared_data / "videos" / f"{name}.mp4",
                                 CLIP_EVENTS[name])
     assert (report["matched"], report["false_events"]) == (10, 0), report["events"]
+
+
+def test_measurements_run_the_eye_model_they_are_given():
+    """``measure --eye-model``: eye stages are judged with the product's own measurements."""
+    import argparse
+    from facemocap.server.landmarks import default_model_path
+    from facemocap.server.measure import _pipeline
+    default = _pipeline(argparse.Namespace(model=None, eye_model=None))
+    off = _pipeline(argparse.Namespace(model=None, eye_model="none"))
+    given = _pipeline(argparse.Namespace(model=None, eye_model=str(default_model_path("eyes.onnx"))), filter="none")
+    assert default.model.eyes is not None and off.model.eyes is None
+    assert given.model.eyes is not None and given.options.filter == "none" and given.options.threads == 1
