@@ -31,7 +31,7 @@ def _pipeline(args, **options):
     from facemocap.server.landmarks import LandmarkModel
     from facemocap.server.pipeline import Pipeline, PipelineOptions
     model = None
-    if getattr(args, "eye_model", None):
+    if args.eye_model:
         model = LandmarkModel.load(args.model, eyes=False if args.eye_model == "none" else Path(args.eye_model))
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
 

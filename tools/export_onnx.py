@@ -144,11 +144,10 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
         h.remove()
     pairs = [(conv, bn_after[conv]) for conv in order]
     state = net.state_dict()
-    unfolded = {"fc": ("net.points.weight", "net.points.bias"), "local": ("net.local.out.weight", "net.local.out.bias")}
-    for name in (*unfolded[head], "net.conf.0.weight", "net.conf.0.bias", "net.conf.2.weight", "net.conf.2.bias",
-                 "net.mean_shape"):
-        if name in weights:
-            state[name[len("net."):]] = torch.from_numpy(weights[name].copy())
+    unfolded = {"fc": ("net.mean_shape", "net.points.weight", "net.points.bias"),
+                "local": ("net.local.out.weight", "net.local.out.bias")}
+    for name in (*unfolded[head], "net.conf.0.weight", "net.conf.0.bias", "net.conf.2.weight", "net.conf.2.bias"):
+        state[name[len("net."):]] = torch.from_numpy(weights[name].copy())
     net.load_state_dict(state)
 
     def calibrate(bn, inputs):     # runs as the calibration batch reaches this BatchNorm

@@ -210,12 +210,16 @@ class Exported(nn.Module):
         return pts, torch.sigmoid(logit)
 
 
+def wing(d: torch.Tensor, w: float, eps: float) -> torch.Tensor:
+    """Wing loss (Feng et al. 2018) of absolute errors ``d``, elementwise: log-like when small, L1 when large."""
+    c = w - w * math.log(1 + w / eps)
+    return torch.where(d < w, w * torch.log1p(d / eps), d - c)
+
+
 def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float,
               point_weight: torch.Tensor | None = None) -> torch.Tensor:
-    """Wing loss (Feng et al. 2018) per sample: log-like for small errors, L1 for large ones."""
-    d = (pred - target).abs()
-    c = w - w * math.log(1 + w / eps)
-    loss = torch.where(d < w, w * torch.log1p(d / eps), d - c)
+    """Wing loss per sample (``wing``), optionally weighted per point."""
+    loss = wing((pred - target).abs(), w, eps)
     if point_weight is not None:
         return (loss * point_weight[None, :, None]).sum(dim=(1, 2)) / (2 * point_weight.sum())
     return loss.mean(dim=(1, 2))
@@ -235,9 +239,7 @@ def local_head_loss(logits: torch.Tensor, estimates: torch.Tensor, target: torch
     q = torch.softmax(-d2 / (2 * 0.75 ** 2), -1)
     kl = (q * (torch.log(q.clamp_min(1e-12)) - torch.log_softmax(logits, -1))).sum(-1)
     near = torch.softmax(-d2 / 2.0, -1)      # (a softmax: a point far outside the crop still has weights)
-    d = ((estimates - target[:, :, None]) * size).abs()
-    c = w - w * math.log(1 + w / eps)
-    per_cell = torch.where(d < w, w * torch.log1p(d / eps), d - c).mean(-1)
+    per_cell = wing(((estimates - target[:, :, None]) * size).abs(), w, eps).mean(-1)
     placed = (per_cell * near).sum(-1)
     return ((kl + placed) * point_weight).sum(1) / point_weight.sum()
 
