@@ -203,11 +203,12 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
             regions[name].append(float(e[list(idx)].mean()))
     arr = np.array(nmes)
     found = [i for i, p in enumerate(preds) if p is not None]
-    offsets, offset_free = systematic_offsets([preds[i] for i in found], [gts[i] for i in found])
+    read, labelled = [preds[i] for i in found], [gts[i] for i in found]      # the faces found
+    offsets, offset_free = systematic_offsets(read, labelled)
     from facemocap.server.crop import face_side
-    ratios = np.array([face_side(preds[i]) / face_side(gts[i]) for i in found])
+    ratios = np.array([face_side(p) / face_side(g) for p, g in zip(read, labelled)])
     fine = arr[arr <= GROSS_NME]
-    eyes = eye_openings([preds[i] for i in found], [gts[i] for i in found])
+    eyes = eye_openings(read, labelled)
     return Score(faces=len(arr), not_found=len(arr) - len(found), nme_mean=float(arr.mean()),
                  nme_median=float(np.median(arr)), failure_rate=float((arr > FAILURE_NME).mean()),
                  gross=len(arr) - len(fine), nme_mean_not_gross=float(fine.mean()) if len(fine) else float("nan"),
@@ -216,7 +217,7 @@ def score(preds: list[np.ndarray | None], gts: list[np.ndarray]) -> Score:
                  by_turn=score_by_turn(preds, gts, arr),
                  size_ratio_median=float(np.median(ratios)) if found else float("nan"),
                  too_large=float((ratios > TOO_LARGE).mean()) if found else float("nan"),
-                 components=shape_components([preds[i] for i in found], [gts[i] for i in found]),
+                 components=shape_components(read, labelled),
                  eyes_open=len(eyes), eye_opening_ratio=float(np.median(eyes)) if len(eyes) else float("nan"),
                  eyes_read_narrow=float((eyes < EYE_NARROW).mean()) if len(eyes) else float("nan"),
                  per_face=[float(v) for v in arr])
