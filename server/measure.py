@@ -454,12 +454,16 @@ def cmd_synthetic(args) -> None:
 # frame's eye band (session 22): (event, first frame, last frame). Names follow ARKit: wink_left is the
 # face's left eye, the image's right in these unmirrored clips. d3's closures from 56 and from 210 last
 # seconds (eyes shut, then looking down with the lids at most a slit) and are one blink each.
+# d13 (glasses, a webcam-like portrait clip; its smiles from about 160 to 230 narrow the eyes without
+# closing them) was labelled the same way in session 28, before any model's events on it were seen:
+# frames with the lids at least half shut.
 CLIP_EVENTS = {
     "d3": [("wink_left", 5, 21), ("wink_right", 31, 52), ("blink", 56, 164), ("blink", 210, 273)],
     "d18": [("blink", 93, 98), ("blink", 185, 188)],
     "WDA_AlexandriaOcasioCortez_000": [("blink", a, b) for a, b in ((9, 12), (25, 27), (34, 36), (56, 58), (80, 82),
                                                                      (96, 98), (110, 111), (129, 130), (150, 151),
                                                                      (177, 178))],
+    "d13": [("blink", 42, 46), ("blink", 78, 82), ("blink", 102, 105), ("blink", 314, 317)],
 }
 
 
