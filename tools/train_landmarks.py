@@ -46,6 +46,8 @@ noise_negatives = 0.0         # share of negative crops replaced by noise images
                               # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
 detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
                               # edges are crisper than real ones (a jaw is a weak edge on a photo, session 4)
+restyle = 0.0                 # share of crops given another look (``restyle``): session 25 found real faces read
+                              # as unlike the renders as a whole, not through one missing cue
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
 head = "fc"                   # "fc": one layer over the whole S/16 map; "local": per point, a score per S/8 cell
@@ -313,17 +315,29 @@ def local_contrast(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return base + (x - base) * rng.uniform(0.35, 1.5)
 
 
+def restyle(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The crop with another look: its gray levels through a random rising curve (five knots, stretched
+    to a random range) and times a smooth random light field (3 x 3 gains of 0.55-1.45, cubic), so that
+    the surfaces' tones, the shading and the contrast of the same face change and its shape does not."""
+    knots = np.sort(rng.uniform(0, 1, 5))
+    knots = (knots - knots[0]) / max(knots[-1] - knots[0], 1e-6)
+    lo, hi = rng.uniform(0, 60), rng.uniform(195, 255)
+    curved = np.interp(x, np.linspace(0, 255, 5), lo + (hi - lo) * knots)
+    field = cv2.resize(rng.uniform(0.55, 1.45, (3, 3)).astype(np.float32), x.shape[::-1], interpolation=cv2.INTER_CUBIC)
+    return (curved * np.clip(field, 0.3, None)).astype(np.float32)
+
+
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
             detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68,
-            noise_negatives: float = 0.0, detail: float = 0.0):
+            noise_negatives: float = 0.0, detail: float = 0.0, restyled: float = 0.0):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
     and sensor: brightness, contrast, gamma, blur, motion blur, noise, JPEG, low resolution, black
     borders, and an occluding patch cut from another crop of the batch. ``noise_negatives``: that share
     of the negatives (conf <= 0.5) becomes a noise image first (``noise_image``). ``detail``: the
-    share of crops given ``local_contrast``. Both draw nothing when 0, so earlier recipes see the same
-    augmentation.
+    share of crops given ``local_contrast``, ``restyled`` the share given ``restyle``. Each draws nothing
+    when 0, so earlier recipes see the same augmentation.
     """
     n, s = images.shape[:2]
     images = images.copy()
@@ -357,6 +371,8 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
             x = cv2.resize(small, (s, s), interpolation=cv2.INTER_LINEAR)
         if detail and rng.random() < detail:
             x = local_contrast(x, rng)
+        if restyled and rng.random() < restyled:
+            x = restyle(x, rng)
         # brightness, contrast around the mean, gamma
         mu = x.mean()
         x = (x - mu) * rng.uniform(0.5, 1.5) + mu * rng.uniform(0.5, 1.5)
@@ -466,7 +482,7 @@ def main(argv: list[str] | None = None) -> int:
         """Training samples ``idx`` as the network sees them (``augment``; detector and acquisition crops flagged)."""
         detect = np.isin(train["info"][idx, INFO_KEYS.index("kind")], (KIND_DETECT, KIND_ACQUIRE)) if task == "face" else None
         return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
-                       spec["flip"], cfg["noise_negatives"], cfg["detail"])
+                       spec["flip"], cfg["noise_negatives"], cfg["detail"], cfg["restyle"])
 
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
