@@ -96,13 +96,13 @@ def test_local_contrast_fades_and_sharpens_edges_and_is_off_by_default(monkeypat
     assert len(calls) == 4
 
 
-def test_restyle_changes_the_look_but_not_where_the_edges_are_and_is_off_by_default(monkeypatch):
+def test_another_look_changes_the_look_but_not_where_the_edges_are_and_is_off_by_default(monkeypatch):
     from facemocap.tools import train_landmarks
     edge = np.full((80, 80), 60, np.float32)
     edge[:, 40:] = 190
     looks, kept = [], 0
     for k in range(40):
-        out = train_landmarks.restyle(edge, np.random.default_rng(k))
+        out = train_landmarks.another_look(edge, np.random.default_rng(k))
         assert out.shape == edge.shape and out.min() >= 0
         looks.append((out[:, :30].mean(), out[:, 52:].mean()))
         kept += int(np.argmax(np.abs(np.diff(out[40]))) == 39)       # the edge is still the row's strongest step
@@ -112,11 +112,11 @@ def test_restyle_changes_the_look_but_not_where_the_edges_are_and_is_off_by_defa
     images = np.repeat(edge.astype(np.uint8)[None], 4, axis=0)
     points, conf = np.full((4, 68, 2), 0.5, np.float32), np.ones(4, np.float32)
     calls = []
-    real = train_landmarks.restyle
-    monkeypatch.setattr(train_landmarks, "restyle", lambda x, rng: calls.append(1) or real(x, rng))
+    real = train_landmarks.another_look
+    monkeypatch.setattr(train_landmarks, "another_look", lambda x, rng: calls.append(1) or real(x, rng))
     train_landmarks.augment(images, points, conf, np.random.default_rng(0))
     assert calls == []                                                # off by default: earlier recipes draw the same
-    train_landmarks.augment(images, points, conf, np.random.default_rng(0), restyled=1.0)
+    train_landmarks.augment(images, points, conf, np.random.default_rng(0), restyle=1.0)
     assert len(calls) == 4
 
 

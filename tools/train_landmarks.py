@@ -46,7 +46,7 @@ noise_negatives = 0.0         # share of negative crops replaced by noise images
                               # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
 detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
                               # edges are crisper than real ones (a jaw is a weak edge on a photo, session 4)
-restyle = 0.0                 # share of crops given another look (``restyle``): session 25 found real faces read
+restyle = 0.0                 # share of crops given another look (``another_look``): session 25 found real faces read
                               # as unlike the renders as a whole, not through one missing cue
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
@@ -315,7 +315,7 @@ def local_contrast(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return base + (x - base) * rng.uniform(0.35, 1.5)
 
 
-def restyle(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def another_look(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """The crop with another look: its gray levels through a random rising curve (five knots, stretched
     to a random range) and times a smooth random light field (3 x 3 gains of 0.55-1.45, cubic), so that
     the surfaces' tones, the shading and the contrast of the same face change and its shape does not."""
@@ -329,14 +329,14 @@ def restyle(x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.random.Generator,
             detect: np.ndarray | None = None, crop_scale: float = 1.5, flip: np.ndarray = FLIP_68,
-            noise_negatives: float = 0.0, detail: float = 0.0, restyled: float = 0.0):
+            noise_negatives: float = 0.0, detail: float = 0.0, restyle: float = 0.0):
     """On-the-fly augmentation of a batch of gray crops (the list in the team's notes).
 
     Geometry: horizontal flip with the 68-point table, a small extra similarity jitter. Photometry
     and sensor: brightness, contrast, gamma, blur, motion blur, noise, JPEG, low resolution, black
     borders, and an occluding patch cut from another crop of the batch. ``noise_negatives``: that share
     of the negatives (conf <= 0.5) becomes a noise image first (``noise_image``). ``detail``: the
-    share of crops given ``local_contrast``, ``restyled`` the share given ``restyle``. Each draws nothing
+    share of crops given ``local_contrast``, ``restyle`` the share given ``another_look``. Each draws nothing
     when 0, so earlier recipes see the same augmentation.
     """
     n, s = images.shape[:2]
@@ -371,8 +371,8 @@ def augment(images: np.ndarray, points: np.ndarray, conf: np.ndarray, rng: np.ra
             x = cv2.resize(small, (s, s), interpolation=cv2.INTER_LINEAR)
         if detail and rng.random() < detail:
             x = local_contrast(x, rng)
-        if restyled and rng.random() < restyled:
-            x = restyle(x, rng)
+        if restyle and rng.random() < restyle:
+            x = another_look(x, rng)
         # brightness, contrast around the mean, gamma
         mu = x.mean()
         x = (x - mu) * rng.uniform(0.5, 1.5) + mu * rng.uniform(0.5, 1.5)
