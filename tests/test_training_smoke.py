@@ -74,10 +74,28 @@ def test_noise_negatives_replace_only_negative_crops(monkeypatch):
     assert np.mean([real(80, np.random.default_rng(k)).std() for k in range(20)]) > 20
 
 
-def test_local_contrast_fades_and_sharpens_edges_and_is_off_by_default(monkeypatch):
-    from facemocap.tools import train_landmarks
+def _edge() -> np.ndarray:
     edge = np.full((80, 80), 60, np.float32)
     edge[:, 40:] = 190                                   # a silhouette: one hard edge
+    return edge
+
+
+def _calls_in_augment(monkeypatch, name: str, **share) -> tuple[int, int]:
+    """How often ``augment`` calls train_landmarks.<name> on four crops: by default, then with ``share``."""
+    from facemocap.tools import train_landmarks
+    images = np.repeat(_edge().astype(np.uint8)[None], 4, axis=0)
+    points, conf = np.full((4, 68, 2), 0.5, np.float32), np.ones(4, np.float32)
+    calls, real = [], getattr(train_landmarks, name)
+    monkeypatch.setattr(train_landmarks, name, lambda x, rng: calls.append(1) or real(x, rng))
+    train_landmarks.augment(images, points, conf, np.random.default_rng(0))
+    off = len(calls)
+    train_landmarks.augment(images, points, conf, np.random.default_rng(0), **share)
+    return off, len(calls) - off
+
+
+def test_local_contrast_fades_and_sharpens_edges_and_is_off_by_default(monkeypatch):
+    from facemocap.tools import train_landmarks
+    edge = _edge()
     step = lambda x: float(np.abs(np.diff(x[40, 30:50])).max())
     gains = []
     for k in range(40):
@@ -85,21 +103,12 @@ def test_local_contrast_fades_and_sharpens_edges_and_is_off_by_default(monkeypat
         assert abs(out[:, :30].mean() - 60) < 3 and abs(out[:, 52:].mean() - 190) < 3   # levels away from it kept
         gains.append(step(out) / step(edge))
     assert min(gains) < 0.6 and max(gains) > 1.0           # some edges fade, some sharpen (halos)
-    images = np.repeat(edge.astype(np.uint8)[None], 4, axis=0)
-    points, conf = np.full((4, 68, 2), 0.5, np.float32), np.ones(4, np.float32)
-    calls = []
-    real = train_landmarks.local_contrast
-    monkeypatch.setattr(train_landmarks, "local_contrast", lambda x, rng: calls.append(1) or real(x, rng))
-    train_landmarks.augment(images, points, conf, np.random.default_rng(0))
-    assert calls == []                                    # off by default: earlier recipes draw the same
-    train_landmarks.augment(images, points, conf, np.random.default_rng(0), detail=1.0)
-    assert len(calls) == 4
+    assert _calls_in_augment(monkeypatch, "local_contrast", detail=1.0) == (0, 4)   # off by default: earlier recipes draw the same
 
 
 def test_another_look_changes_the_look_but_not_where_the_edges_are_and_is_off_by_default(monkeypatch):
     from facemocap.tools import train_landmarks
-    edge = np.full((80, 80), 60, np.float32)
-    edge[:, 40:] = 190
+    edge = _edge()
     looks, kept = [], 0
     for k in range(40):
         out = train_landmarks.another_look(edge, np.random.default_rng(k))
@@ -109,15 +118,7 @@ def test_another_look_changes_the_look_but_not_where_the_edges_are_and_is_off_by
     assert kept >= 36                                                 # a rising curve keeps it (the light field is smooth)
     dark, bright = np.array(looks).T
     assert dark.std() > 10 and bright.std() > 10 and (bright > dark).all()   # other tones, the same order
-    images = np.repeat(edge.astype(np.uint8)[None], 4, axis=0)
-    points, conf = np.full((4, 68, 2), 0.5, np.float32), np.ones(4, np.float32)
-    calls = []
-    real = train_landmarks.another_look
-    monkeypatch.setattr(train_landmarks, "another_look", lambda x, rng: calls.append(1) or real(x, rng))
-    train_landmarks.augment(images, points, conf, np.random.default_rng(0))
-    assert calls == []                                                # off by default: earlier recipes draw the same
-    train_landmarks.augment(images, points, conf, np.random.default_rng(0), restyle=1.0)
-    assert len(calls) == 4
+    assert _calls_in_augment(monkeypatch, "another_look", restyle=1.0) == (0, 4)
 
 
 def test_wing_loss_is_zero_at_the_target_and_grows():
