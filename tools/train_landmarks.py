@@ -47,7 +47,7 @@ noise_negatives = 0.0         # share of negative crops replaced by noise images
 detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
                               # edges are crisper than real ones (a jaw is a weak edge on a photo, session 4)
 restyle = 0.0                 # share of crops given another look (``another_look``): session 25 found real faces read
-                              # as unlike the renders as a whole, not through one missing cue
+                              # as unlike the renders as a whole (session 28's DS, 0.5: AFW unchanged, renders worse)
 width = 1.0                   # channel multiplier of the network
 extra = 0                     # residual blocks added at S/8 and at S/16 (fine-tuning can grow a net to more)
 head = "fc"                   # "fc": one layer over the whole S/16 map; "local": per point, a score per S/8 cell
