@@ -454,7 +454,7 @@ def cmd_synthetic(args) -> None:
 # frame's eye band (session 22): (event, first frame, last frame). Names follow ARKit: wink_left is the
 # face's left eye, the image's right in these unmirrored clips. d3's closures from 56 and from 210 last
 # seconds (eyes shut, then looking down with the lids at most a slit) and are one blink each.
-# d13 (glasses, a webcam-like portrait clip; its smiles from about 160 to 230 narrow the eyes without
+# d13 (glasses, a webcam-like portrait clip; its smiles, about frames 160-280, narrow the eyes without
 # closing them) was labelled the same way in session 28, before any model's events on it were seen:
 # frames with the lids at least half shut.
 CLIP_EVENTS = {
