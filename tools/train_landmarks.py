@@ -26,7 +26,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from facemocap.server.crop import FLIP_68
-from facemocap.tools.render_dataset import INFO_KEYS, KIND_ACQUIRE, KIND_DETECT, KIND_TRACK
+from facemocap.tools.render_dataset import EYE_INFO_KEYS, INFO_KEYS, KIND_ACQUIRE, KIND_DETECT, KIND_TRACK
 
 # ----------------------------------------------------------------------------- config
 data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
@@ -42,6 +42,10 @@ wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
 eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps are a few pixels: blinks)
 lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower lid points, see lid_gap_loss)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
+eye_open = 0.0                # eye task: the confidence learns that the eye is open, its target rising from 0 at half
+                              # this openness (the renderer's eye_open) to 1 at it (``open_target``); 0: off, the
+                              # confidence of an eye crop is trained to 1 and unused. Session 29: a narrowed eye
+                              # (a smile, the other eye of a wink) is read as shut by its lid points alone
 noise_negatives = 0.0         # share of negative crops replaced by noise images (session 22: fine-tunes left the
                               # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
 detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
@@ -265,6 +269,12 @@ def lid_gap_loss(pred: torch.Tensor, target: torch.Tensor, eps: float, lids: tor
     return torch.log1p((gap_p - gap_t).abs() / eps).mean(dim=(1, 2))
 
 
+def open_target(openness: np.ndarray, full: float) -> np.ndarray:
+    """The eye-open target for renders of this openness: 0 up to ``full``/2 (the lids all but meet: the
+    iris is hidden), 1 from ``full`` on, linear between. An unknown openness counts as open."""
+    return np.clip(np.nan_to_num(openness, nan=full) / full * 2.0 - 1.0, 0.0, 1.0).astype(np.float32)
+
+
 def nme(pred: np.ndarray, target: np.ndarray, norm: tuple[int, int] = (36, 45)) -> np.ndarray:
     """Per-sample mean point error over the distance of the `norm` points (300-W: the outer eye
     corners; for an eye, its own corners)."""
@@ -406,7 +416,7 @@ def to_tensor(images: np.ndarray) -> torch.Tensor:
 
 
 @torch.no_grad()
-def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face") -> dict[str, float]:
+def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face", eye_open: float = 0.0) -> dict[str, float]:
     net.eval()
     preds, confs = [], []
     for i in range(0, len(val["images"]), 256):
@@ -420,8 +430,13 @@ def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face") -
     if task == "eyes":   # does the predicted opening follow the true one (the point of this model)?
         a, b = TASKS["eyes"]["lids"][0]
         gap = lambda q: np.linalg.norm(q[:, a] - q[:, b], axis=1) / np.linalg.norm(q[:, 3] - q[:, 0], axis=1)
-        return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
-                "opening_corr": float(np.corrcoef(gap(pred), gap(val["points"]))[0, 1])}
+        m = {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
+             "opening_corr": float(np.corrcoef(gap(pred), gap(val["points"]))[0, 1])}
+        if eye_open:     # how often the confidence says open / shut where the target is clearly one or the other
+            t = open_target(val["info"][pos, EYE_INFO_KEYS.index("openness")], eye_open)
+            sure = (t == 0) | (t == 1)
+            m["open_acc"] = float(((conf[pos] > 0.5) == (t > 0.5))[sure].mean())
+        return m
     kind = val["info"][pos, INFO_KEYS.index("kind")]
     return {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
             "nme_track": float(errors[kind == KIND_TRACK].mean()) if (kind == KIND_TRACK).any() else float("nan"),
@@ -568,6 +583,8 @@ def main(argv: list[str] | None = None) -> int:
         if cfg["lid_weight"]:
             lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * size, target * size, cfg["wing_eps"], lids)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
+        if task == "eyes" and cfg["eye_open"]:
+            conf_t = open_target(train["info"][idx, EYE_INFO_KEYS.index("openness")], cfg["eye_open"])
         cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_t))
         loss = lm + cfg["conf_weight"] * cl
         opt.zero_grad(set_to_none=True)
@@ -586,7 +603,7 @@ def main(argv: list[str] | None = None) -> int:
             window, window_t, window_n = [], time.perf_counter(), 0
         now = time.perf_counter()
         if now - t_eval >= cfg["eval_every_s"]:
-            m = evaluate(net, val, task)
+            m = evaluate(net, val, task, cfg["eye_open"])
             print("val " + "  ".join(f"{k} {v:.4f}" for k, v in m.items()), flush=True)
             t_eval = now
         if now - t_ckpt >= cfg["ckpt_every_s"]:
@@ -600,7 +617,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"data: {len(train['images'])} training samples ({len(train_shards) - before} new shards)", flush=True)
             t_reload = now
 
-    metrics = evaluate(net, val, task)
+    metrics = evaluate(net, val, task, cfg["eye_open"])
     print("final val " + "  ".join(f"{k} {v:.4f}" for k, v in metrics.items()), flush=True)
     checkpoint(metrics)
     print(f"saved {ckpt_path} (step {step}, {elapsed / 60:.1f} min, {seen / len(train['images']):.2f} epochs)", flush=True)
