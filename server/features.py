@@ -115,6 +115,10 @@ class FeatureOptions:
     # Blink/wink hysteresis on eyeBlink*: an eye closes above `close_at`, reopens below `open_at`.
     close_at: float = 0.6
     open_at: float = 0.35
+    # An eye the eye stage sees open (its eye-open probability at least this) cannot close, however narrow
+    # its lids read: a smile's or a squeeze's slit keeps the iris in view, and the lid points alone read
+    # it as shut (session 29, docs/model.md). Only for an eye stage that says so (LandmarkResult.eye_open).
+    open_probability: float = 0.5
     wink_min_s: float = 0.12             # one eye closed this long with the other open is a wink
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300
@@ -193,7 +197,10 @@ class FeatureExtractor:
         self._neutral = levels[_PERCENTILE_ROW, np.arange(len(MEASURES))]
 
     # -- per frame ----------------------------------------------------------------------------------
-    def update(self, points68: np.ndarray, timestamp_s: float | None = None) -> FeatureResult:
+    def update(self, points68: np.ndarray, timestamp_s: float | None = None,
+               eye_open: np.ndarray | None = None) -> FeatureResult:
+        """One frame's features and events. ``eye_open``: the eye stage's probability that each eye is open
+        (points 36-41's eye, then 42-47's; NaN or None: not known), ``LandmarkResult.eye_open``."""
         self._t = self._t + 1 / 30 if timestamp_s is None else float(timestamp_s)
         raw = raw_measures(points68)
         vec = np.array([raw[m] for m in MEASURES])
@@ -214,7 +221,11 @@ class FeatureExtractor:
         neutral = self._neutral if self._neutral is not None else vec
         values = openvhead_measures(points68)
         values.update(self._expression(raw, dict(zip(MEASURES, neutral)), points68))
-        return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"]))
+        seen_open = {"L": False, "R": False}
+        if eye_open is not None:     # (36-41 is the face's right eye)
+            right, left = (float(p) >= self.options.open_probability for p in eye_open)   # NaN: False
+            seen_open = {"L": left, "R": right}
+        return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"], seen_open))
 
     def _resting(self) -> bool:
         """No eye closure in progress (as of the previous frame), or one longer than ``closure_max_s``."""
@@ -245,10 +256,11 @@ class FeatureExtractor:
         out["browInnerUp"] = _clip01(inner / o.brow_up_range)
         return out
 
-    def _eye_events(self, blink_left: float, blink_right: float) -> list[str]:
+    def _eye_events(self, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
         """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed,
         'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other read open (eyeBlink
-        below ``open_at``) on most of the episode's frames and never closed.
+        below ``open_at``) on most of the episode's frames and never closed. An eye in ``seen_open``
+        (the eye stage sees it open) does not close.
 
         "Most", not "every": one frame of the open eye a hair over ``open_at`` used to cancel a wink,
         so a few hundredths of landmark noise decided whether a wink was reported at all."""
@@ -256,7 +268,7 @@ class FeatureExtractor:
         for side, v in (("L", blink_left), ("R", blink_right)):
             if self._closed[side] and v < o.open_at:
                 self._closed[side] = False
-            elif not self._closed[side] and v > o.close_at:
+            elif not self._closed[side] and v > o.close_at and not seen_open[side]:
                 self._closed[side] = True
         events: list[str] = []
         closed_l, closed_r = self._closed["L"], self._closed["R"]

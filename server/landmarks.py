@@ -49,11 +49,19 @@ class ModelInfo:
     version: str
     training_data: str
     placeholder: bool
+    confidence: str = "face"       # what the confidence output says: CONFIDENCE_MEANINGS
 
     def describe(self) -> dict:
         return {"path": self.path, "version": self.version, "order": self.landmark_order, "input_size": self.input_size,
-                "channels": self.channels, "crop_scale": self.crop_scale,
+                "channels": self.channels, "crop_scale": self.crop_scale, "confidence": self.confidence,
                 "training_data": self.training_data, "placeholder": self.placeholder}
+
+
+# facemocap.confidence: "face", a face fills the crop (the tracker's loss signal); "eye_open", the eye in an
+# eye crop is open (its iris in view, not just a wide lid gap); "none", trained to a constant and unused.
+# Absent: what the models before it meant, the face model's "face" and the eye stage's "none".
+CONFIDENCE_MEANINGS = ("face", "eye_open", "none")
+_DEFAULT_CONFIDENCE = {"ibug68": "face", "eye6": "none"}
 
 
 @dataclass
@@ -61,6 +69,8 @@ class LandmarkResult:
     points: np.ndarray             # (68, 2) float32 image pixels
     point_confidence: np.ndarray   # (68,) float32 in 0..1
     face_confidence: float         # 0..1: a face fills the crop
+    eye_open: np.ndarray | None = None   # (2,) the eye stage's probability that each eye is open (points 36-41's
+                                         # eye, then 42-47's; NaN for an eye it did not read), None without one
 
 
 def default_model_path(name: str = "landmarks.onnx") -> Path:
@@ -99,7 +109,8 @@ def _info_from_metadata(path: str, meta: dict[str, str], order: str = "ibug68") 
             mean=float(get("mean")), std=float(get("std")), crop_scale=float(get("crop_scale")),
             landmark_order=get("landmark_order", "ibug68"), version=get("version", "unknown"),
             training_data=get("training_data", "unknown"),
-            placeholder=get("placeholder", "false").strip().lower() in ("1", "true", "yes"))
+            placeholder=get("placeholder", "false").strip().lower() in ("1", "true", "yes"),
+            confidence=get("confidence", _DEFAULT_CONFIDENCE.get(order, "face")).strip().lower())
     except ValueError as e:
         raise ModelUnavailable(f"{path}: bad metadata value ({e})") from None
     if not 8 <= info.input_size <= MAX_INPUT_SIZE:
@@ -110,6 +121,8 @@ def _info_from_metadata(path: str, meta: dict[str, str], order: str = "ibug68") 
         raise ModelUnavailable(f"{path}: std and crop_scale must be positive")
     if info.landmark_order != order:
         raise ModelUnavailable(f"{path}: landmark order {info.landmark_order!r} is not {order}")
+    if info.confidence not in CONFIDENCE_MEANINGS:
+        raise ModelUnavailable(f"{path}: confidence must be one of {', '.join(CONFIDENCE_MEANINGS)}, not {info.confidence!r}")
     return info
 
 
@@ -147,6 +160,9 @@ class EyeModel:
     def __init__(self, session, info: ModelInfo):
         self._session, self.info = session, info
         self._input = session.get_inputs()[0].name
+        names = [o.name for o in session.get_outputs()]
+        if "landmarks" not in names or "confidence" not in names:
+            raise ModelUnavailable(f"{info.path}: outputs must be 'landmarks' and 'confidence', got {names}")
 
     @classmethod
     def load(cls, path: str | Path | None = None, threads: int = 1) -> "EyeModel":
@@ -154,8 +170,9 @@ class EyeModel:
         session, meta = _session(path, threads, "eye model")
         return cls(session, _info_from_metadata(str(path), meta, order="eye6"))
 
-    def refine(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """``points`` (68, 2) with the twelve eye points re-read from ``image`` (a copy)."""
+    def refine(self, image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``points`` (68, 2) with the twelve eye points re-read from ``image`` (a copy), and each eye's
+        probability of being open (``LandmarkResult.eye_open``) when this model's confidence says that."""
         s, out = self.info.input_size, points.copy()
         batch, matrices = [], []
         for side, mirrored in (("left", False), ("right", True)):
@@ -164,15 +181,19 @@ class EyeModel:
             x = _model_input(image, m, self.info)
             batch.append(x[None] if x.ndim == 2 else x)
             matrices.append((side, mirrored, m))
-        eyes = self._session.run(["landmarks"], {self._input: np.stack(batch)})[0].reshape(2, 6, 2)
-        for (side, mirrored, m), eye in zip(matrices, eyes):
+        eyes, conf = self._session.run(["landmarks", "confidence"], {self._input: np.stack(batch)})
+        eyes = eyes.reshape(2, 6, 2)
+        eye_open = np.asarray(conf, np.float32).reshape(2) if self.info.confidence == "eye_open" else None
+        for k, ((side, mirrored, m), eye) in enumerate(zip(matrices, eyes)):
             p = eye.astype(np.float64) * s
             if mirrored:
                 p = p[EYE_MIRROR]
             p = from_crop(p, m)
             if _plausible_eye(p, points[EYE_POINTS[side]]):
                 out[EYE_POINTS[side]] = p
-        return out
+            elif eye_open is not None:
+                eye_open[k] = np.nan        # not an eye: its answer says nothing
+        return out, eye_open
 
 
 class LandmarkModel:
@@ -264,12 +285,13 @@ class LandmarkModel:
             landmarks, confidence = (landmarks[:1] + back) / 2, (confidence[:1] + conf_back) / 2
         landmarks, confidence = landmarks[0], confidence[0]
         points = from_crop(landmarks.astype(np.float64) * self.info.input_size, m)
+        eye_open = None
         if self.eyes is not None:
-            points = self.eyes.refine(image, points)
+            points, eye_open = self.eyes.refine(image, points)
         points = points.astype(np.float32)
         if confidence.size == N_POINTS:            # a model with per-point confidence
             per_point, face = np.clip(confidence, 0, 1), float(np.clip(confidence.mean(), 0, 1))
         else:                                      # per face (the contract's (N, 1))
             face = float(np.clip(confidence[0], 0.0, 1.0))
             per_point = np.full(N_POINTS, face, np.float32)
-        return LandmarkResult(points, per_point.astype(np.float32), face)
+        return LandmarkResult(points, per_point.astype(np.float32), face, eye_open)

@@ -66,12 +66,14 @@ STILL_JITTER = ((1.0, 0.0, 0.0, 0.0), (0.9, 0.0, 0.0, 0.0), (1.1, 0.0, 0.0, 0.0)
 
 
 def mean_reading(readings: list[LandmarkResult], face_confidence: float | None = None) -> LandmarkResult:
-    """Several readings of one face as one: points and point confidences averaged; the face
-    confidence given, or else their mean."""
+    """Several readings of one face as one: points, point confidences and eye-open probabilities
+    averaged; the face confidence given, or else their mean."""
+    eye_open = [r.eye_open for r in readings if r.eye_open is not None]
     return LandmarkResult(np.mean([r.points for r in readings], axis=0).astype(np.float32),
                           np.mean([r.point_confidence for r in readings], axis=0).astype(np.float32),
                           float(np.mean([r.face_confidence for r in readings])) if face_confidence is None
-                          else face_confidence)
+                          else face_confidence,
+                          np.mean(eye_open, axis=0).astype(np.float32) if len(eye_open) == len(readings) else None)
 
 
 def read_jittered(model: LandmarkModel, image: np.ndarray, center: tuple[float, float], size: float,
@@ -497,7 +499,7 @@ class Pipeline:
         timings["pose"] = (self._clock() - t) / 1e6
 
         t = self._clock()
-        feats = self.features.update(raw, t_s)       # raw points: the filter's lag would blunt blinks
+        feats = self.features.update(raw, t_s, result.eye_open)   # raw points: the filter's lag would blunt blinks
         timings["features"] = (self._clock() - t) / 1e6
 
         frame.face = True

@@ -145,6 +145,24 @@ def test_a_half_shut_other_eye_makes_no_wink():
     assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=3) == []
 
 
+def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids():
+    def run(seq, eye_open, t0):
+        fx = FeatureExtractor()
+        warm(fx)
+        return sum((fx.update(face(eye_l=l, eye_r=r), t0 + i / 30, p).events
+                    for i, ((l, r), p) in enumerate(zip(seq, eye_open))), [])
+    # a smile's slit in the face's right eye (points 36-41: eye_open's first) while the left stays open
+    slit = [(1, 1)] + [(1.0, 0.15)] * 8 + [(1, 1)] * 3
+    assert run(slit, [None] * 12, 2.0) == ["wink_right"]                      # the lids alone: a wink
+    assert run(slit, [(0.9, 0.95)] * 12, 2.0) == []                           # seen open: none
+    assert run(slit, [(float("nan"), 0.95)] * 12, 2.0) == ["wink_right"]      # not read: the lids decide
+    # a real closure that the eye stage sees shut is still a blink, and a wink still a wink
+    shut = [(1, 1)] + [(0.0, 0.0)] * 4 + [(1, 1)] * 3
+    assert run(shut, [(0.9, 0.9)] + [(0.1, 0.2)] * 4 + [(0.9, 0.9)] * 3, 2.0) == ["blink"]
+    wink = [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3
+    assert run(wink, [(0.9, 0.9)] + [(0.9, 0.1)] * 6 + [(0.9, 0.9)] * 3, 2.0) == ["wink_left"]
+
+
 def test_hysteresis_ignores_flicker_around_one_threshold():
     fx = FeatureExtractor()
     warm(fx)

@@ -85,6 +85,17 @@ def test_absurd_metadata_is_refused_before_allocating(tmp_path, placeholder):
         LandmarkModel.load(path)
 
 
+def test_what_the_confidence_says_is_read_from_the_metadata(tmp_path, placeholder):
+    import onnx
+    assert LandmarkModel.load(placeholder, eyes=False).info.confidence == "face"    # absent: the face model's
+    model = onnx.load(str(placeholder))
+    model.metadata_props.add(key="facemocap.confidence", value="sometimes")
+    path = tmp_path / "odd.onnx"
+    onnx.save(model, str(path))
+    with pytest.raises(ModelUnavailable, match="confidence must be one of"):
+        LandmarkModel.load(path, eyes=False)
+
+
 def test_default_path_is_the_packaged_model():
     assert default_model_path().parts[-2:] == ("models", "landmarks.onnx")
     assert default_model_path().parent.parent.name == "facemocap"

@@ -225,15 +225,18 @@ def test_eye_task_render_train_export_and_the_runtime_eye_stage(tmp_path):
     # corners first and last of the upper lid, left of the inner corner in every crop (right eyes mirrored)
     assert (points[:, 0, 0] < points[:, 3, 0]).all()
     assert (np.abs(points - 0.5) < 0.5).all()
-    args = [f"--data={data}", f"--out={run}", "--batch_size=8", "--eval_every_s=1e9", "--lid_weight=5", "--max_steps=2"]
+    args = [f"--data={data}", f"--out={run}", "--batch_size=8", "--eval_every_s=1e9", "--lid_weight=5", "--max_steps=2",
+            "--eye_open=0.16"]
     train_landmarks.main(args)
     card = export_onnx.export(run / "ckpt.pt", run / "eyes.onnx")
     assert card["task"] == "eyes" and card["onnx_vs_torch_max_abs"] < export_onnx.TOLERANCE
+    assert 0.0 <= card["validation_synthetic"]["open_acc"] <= 1.0
 
     from facemocap.server.landmarks import default_model_path
     plain = LandmarkModel.load(default_model_path(), eyes=False)
     with_eyes = LandmarkModel.load(default_model_path(), eyes=run / "eyes.onnx")
     assert with_eyes.eyes is not None and with_eyes.eyes.info.landmark_order == "eye6"
+    assert with_eyes.eyes.info.confidence == "eye_open"
     from facemocap.synth import neutral_face, render
     image, _, _ = render(neutral_face(), width=200, height=200, face_px=110)
     a = plain.predict(image, (100, 100), 180.0).points
@@ -242,6 +245,17 @@ def test_eye_task_render_train_export_and_the_runtime_eye_stage(tmp_path):
     eye[36:48] = True
     assert np.array_equal(a[~eye], b[~eye]) and not np.array_equal(a[eye], b[eye])
     assert np.abs(b[eye] - a[eye]).max() < 60          # still around the eyes, not somewhere else
+    eye_open = with_eyes.predict(image, (100, 100), 180.0).eye_open
+    assert plain.predict(image, (100, 100), 180.0).eye_open is None and eye_open.shape == (2,)
+    assert (np.isnan(eye_open) | ((eye_open >= 0) & (eye_open <= 1))).all()
+
+
+def test_the_eye_open_target_is_shut_below_half_the_openness_and_open_from_it():
+    t = train_landmarks.open_target(np.array([0.0, 0.08, 0.12, 0.16, 0.9, np.nan]), 0.16)
+    np.testing.assert_allclose(t, [0.0, 0.0, 0.5, 1.0, 1.0, 1.0])
+    assert export_onnx.confidence_meaning("eyes", {"eye_open": 0.16}) == "eye_open"
+    assert export_onnx.confidence_meaning("eyes", {"eye_open": 0.0}) == "none"
+    assert export_onnx.confidence_meaning("face", {"eye_open": 0.16}) == "face"
 
 
 def test_the_shipped_model_converts_back_to_a_trainable_net_that_computes_the_same():

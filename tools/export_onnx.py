@@ -35,6 +35,13 @@ VERSION = __version__   # a shipped model carries the version of the package it 
 TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confidence
 
 
+def confidence_meaning(task: str, config: dict) -> str:
+    """What the exported confidence output says (facemocap.server.landmarks.CONFIDENCE_MEANINGS)."""
+    if task == "face":
+        return "face"
+    return "eye_open" if config.get("eye_open", 0.0) else "none"
+
+
 def load_checkpoint(path: Path) -> tuple[LandmarkNet, dict]:
     state = torch.load(path, map_location="cpu", weights_only=False)
     return net_from_state(state).eval(), state
@@ -75,6 +82,7 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
         "facemocap.std": str(STD),
         "facemocap.crop_scale": str(state["crop_scale"]),
         "facemocap.landmark_order": ORDER[task],
+        "facemocap.confidence": confidence_meaning(task, state["config"]),
         "facemocap.version": VERSION,
         "facemocap.training_data": recipe,
     }
