@@ -181,6 +181,10 @@ class Identity:
     midface: float = 1.0            # the midline's relief beyond the first design (_MIDFACE); 0 = before session 16
 
 
+# The lower lid's lift at a full smile, as a share of its drop below the closed line.
+SMILE_LID_RAISE = 0.6
+
+
 @dataclass
 class Expression:
     """Eyes: 0 closed, 1 relaxed open, up to 1.35 wide. Others 0 = neutral."""
@@ -197,6 +201,13 @@ class Expression:
     brow_frown: float = 0.0         # 0..1, inner brows down and together
     gaze_yaw: float = 0.0           # degrees, eyeball rotation
     gaze_pitch: float = 0.0
+
+    @property
+    def lid_raise(self) -> float:
+        """How far a smile lifts the lower lids toward the closed line (0..1): the cheeks rise and narrow the
+        eye from below while the upper lid stays (AFW's open eyes narrow as the mouth widens, renders before
+        this did not: session 29, docs/model.md). From the smile alone, so no face draws anything new."""
+        return SMILE_LID_RAISE * min(max(self.smile, 0.0), 1.0)
 
 
 class HeadShape:
@@ -318,14 +329,15 @@ class HeadShape:
         t = np.clip(t, 0.0, 1.0)
         return (4.0 * t * (1.0 - t)) ** 0.7
 
-    def lids(self, s, t, openness):
-        """Upper and lower lid margins (chart y) at fraction t from the outer (0) to the inner (1) corner."""
+    def lids(self, s, t, openness, lid_raise=0.0):
+        """Upper and lower lid margins (chart y) at fraction t from the outer (0) to the inner (1) corner;
+        ``lid_raise`` lifts the lower one that share of the way to the closed line (Expression.lid_raise)."""
         b = self._lid_bump(t)
         chord = self.eye_chord_y(s, t)
         closed = chord + 0.3 * self.eye_hl * b
         o = max(float(openness), 0.0)
         upper = closed - o * (self.eye_hu + 0.3 * self.eye_hl) * b
-        lower = closed + 0.7 * self.eye_hl * b * min(o, 1.0) ** 0.4 * (1 + 0.15 * max(o - 1, 0))
+        lower = closed + 0.7 * self.eye_hl * b * min(o, 1.0) ** 0.4 * (1 + 0.15 * max(o - 1, 0)) * (1 - lid_raise)
         return upper, lower
 
     def eye_x(self, s, t):
@@ -540,7 +552,7 @@ def chart_points(head: HeadShape, e: Expression) -> tuple[np.ndarray, np.ndarray
         outer, inner = head.eye_corners(s)
         pts[idx_outer], pts[idx_inner] = outer, inner
         for t, iu, il in zip((1 / 3, 2 / 3), idx_up, idx_low):
-            up, lo = head.lids(s, t, openness)
+            up, lo = head.lids(s, t, openness, e.lid_raise)
             pts[iu] = head.eye_x(s, t), up
             pts[il] = head.eye_x(s, t), lo
     eye(-1, e.eye_open_left, 36, (37, 38), 39, (41, 40))

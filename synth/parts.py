@@ -229,7 +229,7 @@ def _fine_samples(head, e, p, x, wj, y_rows, girth, facing, maps, factor):
             t = head.eye_t(s, xb)
             inside = (t > 0) & (t < 1)
             if np.any(inside):
-                up, lo = head.lids(s, t[inside], openness)
+                up, lo = head.lids(s, t[inside], openness, e.lid_raise)
                 yi = yb[inside]
                 kb[inside] &= ~((yi > up) & (yi < lo))
         keep[b] = kb
@@ -346,7 +346,7 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         if not np.any(near):
             continue
         tn = np.clip(t[near], 0, 1)
-        up, lo = head.lids(s, tn, openness)
+        up, lo = head.lids(s, tn, openness, e.lid_raise)
         yn = y[near]
         lash = np.exp(-((yn - (up - 0.006)) / (0.007 + 0.004 * look.lashes)) ** 2) * (0.5 + 0.45 * look.lashes)
         lower = np.exp(-((yn - (lo + 0.004)) / 0.005) ** 2) * 0.25

@@ -96,6 +96,17 @@ def test_smile_widens_and_lifts_the_mouth_corners():
     assert smile[48, 1] < neutral[48, 1] - 2 and smile[54, 1] < neutral[54, 1] - 2
 
 
+def test_a_smile_lifts_the_lower_lids_and_leaves_the_upper_ones():
+    _, neutral, _ = render(FaceParams())
+    _, smile, _ = render(FaceParams(expression=Expression(smile=1.0)))
+    for up, low in ((37, 41), (38, 40), (43, 47), (44, 46)):
+        assert abs(smile[up, 1] - neutral[up, 1]) < 0.2                       # the upper lid stays
+        assert smile[low, 1] < neutral[low, 1] - 0.5                          # the lower lid rises
+        assert smile[low, 1] - smile[up, 1] > 0.4 * (neutral[low, 1] - neutral[up, 1])   # narrowed, not shut
+    _, frown, _ = render(FaceParams(expression=Expression(smile=-0.6)))
+    np.testing.assert_allclose(frown[36:48], neutral[36:48], atol=1e-3)         # a frown does not
+
+
 def test_a_toothy_smile_shows_a_band_of_teeth_between_the_lips():
     """Lips parted over closed teeth (a broad smile) open about 12 mm, as real ones do, and what shows
     between them is teeth (bright), all the way from the upper inner lip to the lower one."""
