@@ -45,7 +45,8 @@ conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
 eye_open = 0.0                # eye task: the confidence learns that the eye is open, its target rising from 0 at half
                               # this openness (the renderer's eye_open) to 1 at it (``open_target``); 0: off, the
                               # confidence of an eye crop is trained to 1 and unused. Session 29: a narrowed eye
-                              # (a smile, the other eye of a wink) is read as shut by its lid points alone
+                              # (a smile, the other eye of a wink) is read as shut by its lid points alone; EO (0.16)
+                              # told them apart but read real fast blinks as open, and was not shipped
 noise_negatives = 0.0         # share of negative crops replaced by noise images (session 22: fine-tunes left the
                               # confidence on noise wherever it fell, J2 found a "face" in 13 of 20 noise images)
 detail = 0.0                  # share of crops whose local contrast is scaled (``local_contrast``): rendered
