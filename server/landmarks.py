@@ -96,6 +96,15 @@ def _session(path: Path, threads: int, what: str):
         raise ModelUnavailable(f"{path}: onnxruntime cannot load it ({type(e).__name__}: {e})") from None
 
 
+OUTPUTS = ("landmarks", "confidence")   # both models' contract (docs/architecture.md)
+
+
+def _check_outputs(session, info: ModelInfo) -> None:
+    names = [o.name for o in session.get_outputs()]
+    if any(name not in names for name in OUTPUTS):
+        raise ModelUnavailable(f"{info.path}: outputs must be 'landmarks' and 'confidence', got {names}")
+
+
 def _info_from_metadata(path: str, meta: dict[str, str], order: str = "ibug68") -> ModelInfo:
     def get(key: str, default: str | None = None) -> str:
         value = meta.get(f"facemocap.{key}", default)
@@ -160,9 +169,7 @@ class EyeModel:
     def __init__(self, session, info: ModelInfo):
         self._session, self.info = session, info
         self._input = session.get_inputs()[0].name
-        names = [o.name for o in session.get_outputs()]
-        if "landmarks" not in names or "confidence" not in names:
-            raise ModelUnavailable(f"{info.path}: outputs must be 'landmarks' and 'confidence', got {names}")
+        _check_outputs(session, info)
 
     @classmethod
     def load(cls, path: str | Path | None = None, threads: int = 1) -> "EyeModel":
@@ -181,7 +188,7 @@ class EyeModel:
             x = _model_input(image, m, self.info)
             batch.append(x[None] if x.ndim == 2 else x)
             matrices.append((side, mirrored, m))
-        eyes, conf = self._session.run(["landmarks", "confidence"], {self._input: np.stack(batch)})
+        eyes, conf = self._session.run(list(OUTPUTS), {self._input: np.stack(batch)})
         eyes = eyes.reshape(2, 6, 2)
         eye_open = np.asarray(conf, np.float32).reshape(2) if self.info.confidence == "eye_open" else None
         for k, ((side, mirrored, m), eye) in enumerate(zip(matrices, eyes)):
@@ -204,10 +211,8 @@ class LandmarkModel:
         self.info = info
         self.eyes = eyes
         self._input = session.get_inputs()[0].name
-        names = [o.name for o in session.get_outputs()]
-        if "landmarks" not in names or "confidence" not in names:
-            raise ModelUnavailable(f"{info.path}: outputs must be 'landmarks' and 'confidence', got {names}")
-        self._outputs = ["landmarks", "confidence"]
+        _check_outputs(session, info)
+        self._outputs = list(OUTPUTS)
 
     @classmethod
     def load(cls, path: str | Path | None = None, threads: int = 1,
