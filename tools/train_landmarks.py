@@ -584,9 +584,11 @@ def main(argv: list[str] | None = None) -> int:
         if cfg["lid_weight"]:
             lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * size, target * size, cfg["wing_eps"], lids)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
-        if task == "eyes" and cfg["eye_open"]:
-            conf_t = open_target(train["info"][idx, EYE_INFO_KEYS.index("openness")], cfg["eye_open"])
-        cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_t))
+        # the confidence's target: the shard's conf_t (a face fills the crop; 1 for an eye crop; it also picks the
+        # positives above), or with eye_open whether the eye is open
+        conf_target = (open_target(train["info"][idx, EYE_INFO_KEYS.index("openness")], cfg["eye_open"])
+                       if task == "eyes" and cfg["eye_open"] else conf_t)
+        cl = F.binary_cross_entropy_with_logits(logit[:, 0], torch.from_numpy(conf_target))
         loss = lm + cfg["conf_weight"] * cl
         opt.zero_grad(set_to_none=True)
         loss.backward()
