@@ -348,10 +348,18 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         tn = np.clip(t[near], 0, 1)
         up, lo = head.lids(s, tn, openness, e.lid_raise)
         yn = y[near]
-        lash = np.exp(-((yn - (up - 0.006)) / (0.007 + 0.004 * look.lashes)) ** 2) * (0.5 + 0.45 * look.lashes)
+        # A shut eye's upper lashes hang down over the lower lid as one thick dark fringe, and the lid skin
+        # above is stretched smooth, its crease high and faint (d3's closures, session 30). Renders before
+        # drew a thin lash line under a crease, a lit band between them that reads as a narrow open eye.
+        shut = 1.0 - smoothstep(0.0, 0.35, openness)
+        lash_sd = 0.007 + 0.004 * look.lashes
+        d = yn - (up - 0.006 * (1 - shut))
+        hang = shut * (1.5 + 1.2 * look.lashes) * head._lid_bump(t[near]) ** 0.5    # longest mid-lid
+        sd = np.where(d > 0, lash_sd * (1 + hang), lash_sd)
+        lash = np.exp(-(d / sd) ** 2) * (0.5 + 0.45 * look.lashes + 0.15 * shut)
         lower = np.exp(-((yn - (lo + 0.004)) / 0.005) ** 2) * 0.25
-        crease_y = up - (0.035 + 0.04 * min(openness, 1.2)) * head._lid_bump(tn) - 0.01
-        crease = np.exp(-((yn - crease_y) / 0.01) ** 2) * 0.18
+        crease_y = up - (0.035 + 0.04 * min(openness, 1.2) + 0.05 * shut) * head._lid_bump(tn) - 0.01
+        crease = np.exp(-((yn - crease_y) / 0.01) ** 2) * 0.18 * (1 - 0.7 * shut)
         dark = np.clip(lash + lower + crease, 0, 0.9)
         tex[near] *= (1 - dark)[..., None]
     # Age: forehead lines, nasolabial folds, crow's feet, lines under the eyes.

@@ -43,6 +43,23 @@ def test_closed_eye_lids_coincide_and_open_eye_lids_do_not():
     assert np.linalg.norm(pts[43] - pts[47]) > 2.0
 
 
+def test_a_shut_eyes_lashes_hang_below_the_lid_line_as_one_dark_fringe():
+    """Real shut eyes show a thick band of lashes under the lid line and smooth lid skin above (d3's
+    closures, session 30); longer lashes hang further."""
+    def column(lashes):
+        base = FaceParams(expression=Expression(eye_open_left=0.0, eye_open_right=0.0))
+        img, pts, _ = render(replace(base, look=replace(base.look, lashes=lashes)), 640, 480, face_px=420)
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(float)
+        width = np.linalg.norm(pts[39] - pts[36])
+        x = int(pts[[37, 38, 40, 41], 0].mean())
+        line = pts[[40, 41], 1].mean()
+        return lambda f: gray[int(line + f * width), x - 2:x + 3].mean()
+    short, long_ = column(0.2), column(1.0)
+    for at in (short, long_):
+        assert at(0.06) < at(0.3) - 60        # the fringe under the line, against the cheek below
+    assert long_(0.12) < short(0.12) - 30
+
+
 def test_open_jaw_separates_inner_lips():
     _, shut, _ = render(FaceParams())
     _, open_, _ = render(FaceParams(expression=Expression(jaw_open=1.0)))
