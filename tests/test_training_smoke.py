@@ -16,7 +16,8 @@ torch = pytest.importorskip("torch", reason="training needs the train extra (pip
 
 from facemocap.server.landmarks import LandmarkModel  # noqa: E402
 from facemocap.tools import export_onnx, render_dataset, train_landmarks  # noqa: E402
-from facemocap.tools.train_landmarks import FLIP_68, augment, hflip, local_head_loss, wing_loss  # noqa: E402
+from facemocap.tools.train_landmarks import (FLIP_68, augment, hflip, learning_rate, local_head_loss,  # noqa: E402
+                                             wing_loss)
 
 
 def test_flip_table_mirrors_left_and_right():
@@ -119,6 +120,16 @@ def test_another_look_changes_the_look_but_not_where_the_edges_are_and_is_off_by
     dark, bright = np.array(looks).T
     assert dark.std() > 10 and bright.std() > 10 and (bright > dark).all()   # other tones, the same order
     assert _calls_in_augment(monkeypatch, "another_look", restyle=1.0) == (0, 4)
+
+
+def test_the_schedule_spans_max_steps_when_set_and_the_time_budget_otherwise():
+    cfg = {"lr": 1e-3, "min_lr_frac": 0.02, "warmup_steps": 100, "budget_minutes": 20.0, "max_steps": 0}
+    assert learning_rate(cfg, 9, 0.0) == pytest.approx(1e-4)                 # warming up
+    assert learning_rate(cfg, 5000, 600.0) == pytest.approx(0.51e-3)         # half the budget: half way down
+    assert learning_rate(cfg, 5000, 1200.0) == pytest.approx(0.02e-3)        # the budget spent
+    steps = {**cfg, "max_steps": 10000}                                       # the clock no longer matters
+    assert learning_rate(steps, 5000, 1.0) == learning_rate(steps, 5000, 1e6) == pytest.approx(0.51e-3)
+    assert learning_rate(steps, 10000, 1.0) == pytest.approx(0.02e-3)
 
 
 def test_wing_loss_is_zero_at_the_target_and_grows():

@@ -31,8 +31,8 @@ from facemocap.tools.render_dataset import EYE_INFO_KEYS, INFO_KEYS, KIND_ACQUIR
 # ----------------------------------------------------------------------------- config
 data = "data/synth-v1"       # folder written by render_dataset.py (train/ and val/ shards)
 out = "runs/lm-v1"           # checkpoint folder
-budget_minutes = 45.0        # the learning-rate schedule spans this much training time
-max_steps = 0                # stop after this many steps (0 = run until the budget is spent)
+budget_minutes = 45.0        # the learning-rate schedule spans this much training time...
+max_steps = 0                # ...or, when set, this many steps, the same run on any machine (0 = spend the budget)
 batch_size = 64
 lr = 3e-3
 min_lr_frac = 0.02
@@ -221,6 +221,13 @@ def wing(d: torch.Tensor, w: float, eps: float) -> torch.Tensor:
     """Wing loss (Feng et al. 2018) of absolute errors ``d``, elementwise: log-like when small, L1 when large."""
     c = w - w * math.log(1 + w / eps)
     return torch.where(d < w, w * torch.log1p(d / eps), d - c)
+
+
+def learning_rate(cfg: dict, step: int, elapsed_s: float) -> float:
+    """Linear warm-up, then a cosine down to min_lr_frac over max_steps if set, else over the time budget."""
+    frac = step / cfg["max_steps"] if cfg["max_steps"] else elapsed_s / (cfg["budget_minutes"] * 60)
+    warm = min(1.0, (step + 1) / cfg["warmup_steps"])
+    return cfg["lr"] * warm * (cfg["min_lr_frac"] + (1 - cfg["min_lr_frac"]) * 0.5 * (1 + math.cos(math.pi * min(frac, 1.0))))
 
 
 def wing_loss(pred: torch.Tensor, target: torch.Tensor, w: float, eps: float,
@@ -565,9 +572,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if (cfg["max_steps"] and step >= cfg["max_steps"]) or (not cfg["max_steps"] and elapsed >= budget_s):
             break
-        frac = min(elapsed / budget_s, 1.0)
-        cur_lr = cfg["lr"] * min(1.0, (step + 1) / cfg["warmup_steps"])
-        cur_lr *= cfg["min_lr_frac"] + (1 - cfg["min_lr_frac"]) * 0.5 * (1 + math.cos(math.pi * frac))
+        cur_lr = learning_rate(cfg, step, elapsed)
         for g in opt.param_groups:
             g["lr"] = cur_lr
 
