@@ -108,6 +108,7 @@ _JAW_Y = np.array([_lower(y) for y in (-0.005, 0.246, 0.47, 0.689, 0.894, 1.074,
 HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
 JAW_MAX_ANGLE = np.radians(27.0)
 LIP_PART_UPPER, LIP_PART_LOWER = 0.055, 0.075   # lips apart without the jaw, at lip_part 1 (U; see deform)
+LIP_TAPER_DEPTH = 0.25   # below the slit, the lips' share of the jaw's turn is back to all of it (U; see lip_taper)
 
 
 def _alpha_of_y(y):
@@ -464,6 +465,15 @@ class HeadShape:
         line = np.maximum(line, HINGE[1] + 0.1)
         return smoothstep(-1.0, 1.0, (y - line) / band)
 
+    def lip_taper(self, x, y):
+        """The share of the jaw's turn that skin near the slit takes: all of it mid-mouth, none at the inner
+        corners, where the lips stay joined, so an open mouth is a lens and not a box (session 30: the renders'
+        open mouths had straight sides). All of it again LIP_TAPER_DEPTH below the slit and beyond the mouth."""
+        t = np.abs(x) / self.mouth_xs
+        corner = np.where(t <= 1.0, t ** 3, 1.0 - smoothstep(1.0, 1.2, t))
+        below = y - self.slit_y(np.minimum(np.abs(x), self.mouth_xs))
+        return 1.0 - corner * (1.0 - smoothstep(0.0, LIP_TAPER_DEPTH, below))
+
     def deform(self, p, x, y, e: Expression, w_jaw=None):
         """Apply the expression to surface points p (..., 3) with chart coordinates (x, y)."""
         out = p.copy()
@@ -508,7 +518,7 @@ class HeadShape:
         if e.jaw_open > 0:
             w = self.jaw_weight(x, y) if w_jaw is None else w_jaw
             sel = w > 0
-            a = w[sel] * e.jaw_open * JAW_MAX_ANGLE
+            a = w[sel] * self.lip_taper(x[sel], y[sel]) * e.jaw_open * JAW_MAX_ANGLE
             out[sel] = rotate_jaw(out[sel], a)
         return out
 

@@ -530,3 +530,26 @@ def test_headwear_frames_the_face_and_leaves_the_labels_and_features_alone():
     assert 0.2 < share < 0.4 and {lk.headwear for lk in looks} == {"none", "cap", "beanie", "brim", "hood"}
     long = [lk for lk in looks if lk.hair_style == "long"]
     assert 0.25 < np.mean([lk.hair_open < 68 for lk in long]) < 0.55           # hair falling beside the cheeks
+
+
+def test_an_open_mouth_is_a_lens_joined_at_its_corners_not_a_box():
+    """The lower lip takes less of the jaw's turn toward the inner corners (HeadShape.lip_taper), as real lips
+    stay joined there; until session 30 the whole lower lip turned with the jaw and the opening had straight sides."""
+    from facemocap.synth.head import HeadShape, Identity
+    head = HeadShape(Identity())
+    e = Expression(jaw_open=0.8)
+
+    def opening(t: float) -> float:
+        x = np.array([t * head.mouth_xs])
+        y = head.slit_y(x)
+        edges = []
+        for side, w in ((-1e-4, 0.0), (1e-4, 1.0)):              # the upper and the lower lip's edge, as _mouth_window
+            p, xc = head.points(head.theta_of_x(x, y + side), y + side)
+            edges.append(head.deform(p, xc, y + side, e, np.full(1, w))[0])
+        return float(np.linalg.norm(edges[1] - edges[0]))
+
+    middle = opening(0.0)
+    assert middle > 0.1                                          # U: the jaw has opened the mouth
+    assert opening(0.3) > 0.9 * middle                           # near the middle, nearly all of it
+    assert opening(0.9) < 0.4 * middle                           # near the corners, little
+    assert opening(1.0) < 0.02 * middle                          # joined at the inner corners
