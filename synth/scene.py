@@ -391,10 +391,10 @@ def sample_expression(rng: np.random.Generator) -> Expression:
         brows.append(float(np.clip(b + (_n(rng, 0.3) if rng.random() < 0.2 else _n(rng, 0.05)), -1, 1)))
     return Expression(
         eye_open_left=float(np.clip(left, 0, 1.4)), eye_open_right=float(np.clip(right, 0, 1.4)),
-        # Real smiles usually part the lips over the teeth, and talking often does. Session 30: with 65 % of broad
-        # smiles and 20 % of the rest, a toothy opening was rare and the face model read one at about half its gap,
-        # on renders as on AFW.
-        jaw_open=jaw, lip_part=float(rng.uniform(0.3, 1)) if rng.random() < (0.9 if smile > 0.3 else 0.5) else 0.0,
+        # Real smiles usually part the lips over the teeth. Session 30: with 65 % of broad smiles a toothy opening was
+        # rare and the face model read one at about half its gap, on renders as on AFW; with half the other faces'
+        # lips apart too (FT), it learnt to read real closed lips apart.
+        jaw_open=jaw, lip_part=float(rng.uniform(0.3, 1)) if rng.random() < (0.9 if smile > 0.3 else 0.2) else 0.0,
         smile=smile, smile_asym=_n(rng, 0.15, -2, 2), pucker=float(rng.uniform(0.3, 1)) if rng.random() < 0.12 else 0.0,
         brow_left=brows[0], brow_right=brows[1], brow_frown=float(rng.uniform(0.2, 1)) if rng.random() < 0.2 else 0.0,
         gaze_yaw=_n(rng, 12), gaze_pitch=_n(rng, 8))
