@@ -354,11 +354,12 @@ def paint_head(head: HeadShape, e: Expression, look, x, y, theta_deg, hair, rng)
         shut = 1.0 - smoothstep(0.0, 0.35, openness)
         lash_sd = 0.007 + 0.004 * look.lashes
         d = yn - (up - 0.006 * (1 - shut))
-        hang = shut * (1.5 + 1.2 * look.lashes) * head._lid_bump(t[near]) ** 0.5    # longest mid-lid
+        bump = head._lid_bump(tn)
+        hang = shut * (1.5 + 1.2 * look.lashes) * bump ** 0.5    # longest mid-lid
         sd = np.where(d > 0, lash_sd * (1 + hang), lash_sd)
         lash = np.exp(-(d / sd) ** 2) * (0.5 + 0.45 * look.lashes + 0.15 * shut)
         lower = np.exp(-((yn - (lo + 0.004)) / 0.005) ** 2) * 0.25
-        crease_y = up - (0.035 + 0.04 * min(openness, 1.2) + 0.05 * shut) * head._lid_bump(tn) - 0.01
+        crease_y = up - (0.035 + 0.04 * min(openness, 1.2) + 0.05 * shut) * bump - 0.01
         crease = np.exp(-((yn - crease_y) / 0.01) ** 2) * 0.18 * (1 - 0.7 * shut)
         dark = np.clip(lash + lower + crease, 0, 0.9)
         tex[near] *= (1 - dark)[..., None]

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from facemocap.server.features import raw_measures
 from facemocap.server.placeholder import mean_face_crop
 from facemocap.tools import looks
 
@@ -32,8 +33,8 @@ def _write_set(tmp_path, inside_gray: int) -> None:
     (tmp_path / "annotations.jsonl").write_text(json.dumps(row) + "\n")
 
 
-def test_the_mouth_gap_is_in_outer_eye_corner_distances():
-    assert looks.mouth_gap(_open_face(0.2)) == pytest.approx(0.2)
+def test_the_test_faces_mouth_is_open_as_asked_in_outer_eye_corner_distances():
+    assert raw_measures(_open_face(0.2))["gap"] == pytest.approx(0.2)
 
 
 @pytest.mark.parametrize("inside, ratio, dark", [(20, 20 / 120, 1.0), (220, 220 / 120, 0.0)])

@@ -21,18 +21,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from facemocap.tools.evaluate import eye_corner_frame, head_turn, read_set
+from facemocap.server.features import raw_measures
+from facemocap.tools.evaluate import head_turn, read_set
 
-# An open mouth: inner-lip gap (62-66) this many outer-eye-corner distances, the face within FRONTAL of
+# An open mouth: inner-lip gap (62-66, raw_measures' "gap") this many outer-eye-corner distances, the face within FRONTAL of
 # frontal (head_turn), so that the polygons lie flat enough on the image to be read (AFW: 59 such faces).
 OPEN_GAP = (0.08, 0.30)
 FRONTAL = 0.1
 DARK = 0.5   # darker than this share of the skin between nose and upper lip is "dark"
-
-
-def mouth_gap(points: np.ndarray) -> float:
-    """Inner-lip opening (points 62-66) over the outer-eye-corner distance."""
-    return float(np.linalg.norm(points[62] - points[66]) / eye_corner_frame(points)[1])
 
 
 def _mask(shape: tuple[int, int], polygon: np.ndarray) -> np.ndarray:
@@ -62,7 +58,7 @@ def open_mouths(set_dir: Path) -> dict:
     looks = []
     for row in read_set(set_dir):
         p = row["points"]
-        if not (OPEN_GAP[0] <= mouth_gap(p) <= OPEN_GAP[1] and abs(head_turn(p)) < FRONTAL):
+        if not (OPEN_GAP[0] <= raw_measures(p)["gap"] <= OPEN_GAP[1] and abs(head_turn(p)) < FRONTAL):
             continue
         gray = cv2.imread(str(set_dir / row["image"]), cv2.IMREAD_GRAYSCALE)
         if gray is None:
