@@ -107,15 +107,23 @@ ACQUIRE_SCALES = (1.0, 1.6, 2.5)
 
 def acquire(model: LandmarkModel, image: np.ndarray, detection: Detection, refine: int, mirror: bool,
             scales: tuple[float, ...] = ACQUIRE_SCALES, jitter=None) -> LandmarkResult:
-    """Landmarks for a confirmed detection: from its crop and from larger ones (``scales``), each
-    re-cropped ``refine`` times from its own points (see ``passes``); the most confident wins (ties:
-    the earlier)."""
+    """Landmarks for a confirmed detection: from its crop and, in turn, from larger ones (``scales``),
+    each re-cropped ``refine`` times from its own points (see ``passes``). The first reading that is
+    sure (SURE_THRESHOLD) wins; when none is, the most confident (ties: the earlier).
+
+    Until session 31 the most confident always won, and crops too large beat the detector's own by
+    confidences that differed in the fourth decimal while reading the face too large (AFW 0106, 0177);
+    the larger crops are for boxes on part of a face, whose reading is not sure. Chosen by rule (9) of
+    docs/capture.md (v0.19.0): AFW validation half, detect NME mean 9.06 -> 8.86 %; three fresh render
+    sets summed 77.79 -> 77.65."""
     center, size, angle = crop_for_box(detection.box, model.info.crop_scale, detection.kind)
     best = None
     for s in scales:
         first = (detection.confirmation if s == 1.0 and detection.confirmation is not None
                  else model.predict(image, center, size * s, angle, mirror=mirror))
         *_, result = passes(model, image, first, refine, mirror, jitter)
+        if result.face_confidence >= SURE_THRESHOLD:
+            return result
         if best is None or result.face_confidence > best.face_confidence:
             best = result
     return best

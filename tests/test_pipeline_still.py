@@ -69,27 +69,41 @@ class CropSizeModel:
                               float(np.exp(-abs(np.log(size / self.best)))))
 
 
-def test_acquire_tries_larger_first_crops_and_keeps_the_most_confident():
+def test_acquire_tries_larger_first_crops_until_one_is_sure():
     from facemocap.server.detect import Detection, crop_for_box
-    from facemocap.server.pipeline import acquire
+    from facemocap.server.pipeline import SURE_THRESHOLD, acquire
     box = (100.0, 100.0, 160.0, 160.0)
     base = crop_for_box(box, 1.5)[1]
     image = np.zeros((480, 640, 3), np.uint8)
     model = CropSizeModel(best=1.6 * base)                   # the face is larger than the box says
     first = model.predict(image, *crop_for_box(box, 1.5))
+    assert first.face_confidence < SURE_THRESHOLD
     model.sizes.clear()
     result = acquire(model, image, Detection(box, 3, confirmation=first), refine=1, mirror=False,
                      scales=(1.0, 1.6, 2.5))
-    # the detection's own first pass is reused; each other scale costs a first pass, each one a refinement
-    assert model.sizes == pytest.approx([base, 1.6 * base, 1.6 * base, 2.5 * base, 2.5 * base], rel=1e-6)
+    # the detection's own first pass is reused and refined; the 1.6x crop is sure, so 2.5x is never tried
+    assert model.sizes == pytest.approx([base, 1.6 * base, 1.6 * base], rel=1e-6)
     assert result.face_confidence == pytest.approx(1.0)
     assert np.ptp(result.points[:, 0]) == pytest.approx(1.6 * base / 1.5, rel=1e-3)
-    # a face the size the box says: the detector's crop wins, and one scale is the old behaviour
+    # a face the size the box says: the detector's crop is sure and wins at once
     model = CropSizeModel(best=base)
     assert acquire(model, image, Detection(box, 3), 0, False).face_confidence == pytest.approx(1.0)
+    assert model.sizes == pytest.approx([base], rel=1e-6)
     model.sizes.clear()
     acquire(model, image, Detection(box, 3), 2, False, scales=(1.0,))
     assert len(model.sizes) == 3
+
+
+def test_acquire_keeps_the_most_confident_when_no_scale_is_sure():
+    from facemocap.server.detect import Detection, crop_for_box
+    from facemocap.server.pipeline import acquire
+    box = (100.0, 100.0, 160.0, 160.0)
+    base = crop_for_box(box, 1.5)[1]
+    model = CropSizeModel(best=4.0 * base)                   # every crop tried is far too small
+    result = acquire(model, np.zeros((480, 640, 3), np.uint8), Detection(box, 3), 0, False, scales=(1.0, 1.6, 2.5))
+    assert model.sizes == pytest.approx([base, 1.6 * base, 2.5 * base], rel=1e-6)
+    assert result.face_confidence == pytest.approx(2.5 / 4.0)
+    assert np.ptp(result.points[:, 0]) == pytest.approx(2.5 * base / 1.5, rel=1e-3)
 
 
 @pytest.fixture(scope="module")
