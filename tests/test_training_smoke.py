@@ -224,6 +224,25 @@ def test_render_train_resume_export_load(tmp_path):
     assert 0.0 <= result.face_confidence <= 1.0
 
 
+def test_eye_renders_can_range_from_one_to_one_to_a_webcams_shrink():
+    """``--eye-face-px 60 300`` (EK): faces from 60 px (the eye ~10 px wide, cut about 1:1 into the 32 px crop) to 300 px
+    (the eye ~50 px, shrunk 3x like the real clips' 36-58 px eyes), log-uniform, on a canvas that keeps the eyes inside."""
+    rng = np.random.default_rng(0)
+    sizes = np.array([render_dataset.eye_render_size(rng, (60, 300)) for _ in range(4000)])
+    face, canvas = sizes[:, 0], sizes[:, 1]
+    assert face.min() >= 60 and face.max() <= 300 and face.min() < 63 and face.max() > 285
+    assert np.median(face) == pytest.approx(np.sqrt(60 * 300), rel=0.05)      # log-uniform: as many shrunk as not
+    assert (canvas >= 1.75 * face).all()
+
+
+def test_an_eye_set_keeps_its_face_sizes_on_resume(tmp_path):
+    args = ["--task", "eyes", "--out", str(tmp_path), "--count", "1", "--val-count", "1", "--workers", "1"]
+    render_dataset.main(args + ["--eye-face-px", "200", "240"])
+    assert json.loads((tmp_path / "dataset.json").read_text())["face_px"] == [200, 240]
+    with pytest.raises(SystemExit, match="face_px"):
+        render_dataset.main(args)
+
+
 def test_eye_task_render_train_export_and_the_runtime_eye_stage(tmp_path):
     """The eye model's pipeline: eye crops with labels on the eye, a few steps, export, and a face
     model + eye model that re-reads only the twelve eye points."""

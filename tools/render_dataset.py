@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import os
 import sys
 import time
@@ -65,6 +66,8 @@ EYE_SIZE = 32            # eye crop side in pixels
 EYE_SCALE = 2.0          # eye crop side = EYE_SCALE x the eye's corner distance
 EYE_CANVAS = 144
 EYE_FACE_PX = (60, 100)  # the eye is then 10-17 px wide: about 1:1 in the 32 px crop
+# --eye-face-px (session 33, EK): a wider range, log-uniform, the canvas growing with the face. The real clips' eyes are
+# 36-58 px wide, so their crops shrink the image 2-4x and show sharp lids, which 1:1 renders never draw.
 EYE_MAX_YAW = 50.0       # beyond this the far eye is mostly hidden
 EYE_INFO_KEYS = ("yaw", "pitch", "openness", "mirrored", "shift", "scale", "angle_err")
 # -----------------------------------------------------------------------------
@@ -205,8 +208,17 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     return out
 
 
-def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, eye_scale: float = EYE_SCALE):
-    """Two samples (left eye, mirrored right eye) from one render, determined by (seed, split, index)."""
+def eye_render_size(rng: np.random.Generator, face_px: tuple[int, int]) -> tuple[int, int]:
+    """(face width, canvas side) in pixels of one eye-task render with ``--eye-face-px``: the face log-uniform in
+    ``face_px``, the canvas growing with it (EYE_CANVAS at an 80 px face) so that the eyes stay inside it."""
+    width = int(round(math.exp(rng.uniform(*np.log(face_px)))))
+    return width, int(round(EYE_CANVAS * width / 80))
+
+
+def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, eye_scale: float = EYE_SCALE,
+                     face_px: tuple[int, int] | None = None):
+    """Two samples (left eye, mirrored right eye) from one render, determined by (seed, split, index).
+    ``face_px``: None, EYE_FACE_PX on a fixed canvas (v0.20.0's data); else ``eye_render_size``'s range."""
     from dataclasses import replace
 
     from facemocap.server.crop import EYE_MIRROR, EYE_POINTS, crop, crop_for_eye, eye_crop_matrix, to_crop
@@ -215,9 +227,13 @@ def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, ey
     rng = np.random.default_rng([seed, SPLITS[split], index])
     params = sample_face(rng)
     params = replace(params, yaw=float(np.clip(params.yaw, -EYE_MAX_YAW, EYE_MAX_YAW)))
-    center = tuple(EYE_CANVAS / 2 + rng.normal(0, 4, 2))
-    img, pts, info = render(params, width=EYE_CANVAS, height=EYE_CANVAS, face_px=int(rng.integers(*EYE_FACE_PX)),
-                            center=center, rng=rng)
+    if face_px is None:
+        center = tuple(EYE_CANVAS / 2 + rng.normal(0, 4, 2))
+        width, canvas = int(rng.integers(*EYE_FACE_PX)), EYE_CANVAS
+    else:
+        width, canvas = eye_render_size(rng, face_px)
+        center = tuple(canvas / 2 + rng.normal(0, 4 * width / 80, 2))
+    img, pts, info = render(params, width=canvas, height=canvas, face_px=width, center=center, rng=rng)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
     for side, mirrored in (("left", False), ("right", True)):
@@ -348,6 +364,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="face task: a folder of face-free photos (python -m facemocap.tools.textures) for backgrounds")
     ap.add_argument("--photo-share", type=float, default=PHOTO_FRACTION,
                     help=f"face task, with --photos: share of renders on a photo (default {PHOTO_FRACTION})")
+    ap.add_argument("--eye-face-px", type=int, nargs=2, metavar=("LO", "HI"),
+                    help=f"eyes task: face widths drawn log-uniform in LO-HI px on a canvas that grows with them "
+                         f"(default: {EYE_FACE_PX[0]}-{EYE_FACE_PX[1]} px, uniform, on a {EYE_CANVAS} px canvas)")
     ap.add_argument("--acquire", type=float, default=0.0,
                     help=f"face task: share of positive renders whose first crop is {ACQUIRE_SCALE[0]}-{ACQUIRE_SCALE[1]}x too large (default 0)")
     args = ap.parse_args(argv)
@@ -372,7 +391,8 @@ def main(argv: list[str] | None = None) -> int:
             "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
             "photo_fraction": args.photo_share if photos else 0.0, "photos": photos_digest if photos else None,
             "acquire_fraction": 0.0 if eyes else args.acquire,
-            "canvas": EYE_CANVAS if eyes else CANVAS, "face_px": list(EYE_FACE_PX if eyes else FACE_PX),
+            "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else CANVAS,
+            "face_px": list(args.eye_face_px or EYE_FACE_PX) if eyes else list(FACE_PX),
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
@@ -383,10 +403,12 @@ def main(argv: list[str] | None = None) -> int:
         for key in ("input_size", "crop_scale", "seed", "shard", *before):
             if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
+        if "face_px" in old and old["face_px"] != meta["face_px"]:
+            raise SystemExit(f"{meta_path}: face_px is {old['face_px']!r}, not {meta['face_px']!r}; use another --out")
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
-        options = {} if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands,
+        options = ({"face_px": tuple(args.eye_face_px)} if args.eye_face_px else {}) if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands,
                                    "photos": photos, "photo_fraction": args.photo_share,
                                    "acquire_fraction": args.acquire}
         render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
