@@ -408,9 +408,11 @@ def main(argv: list[str] | None = None) -> int:
     meta_path.write_text(json.dumps(meta, indent=1))
     t0 = time.perf_counter()
     for split, count in (("val", args.val_count), ("train", args.count)):
-        options = ({"face_px": tuple(args.eye_face_px)} if args.eye_face_px else {}) if eyes else {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands,
-                                   "photos": photos, "photo_fraction": args.photo_share,
-                                   "acquire_fraction": args.acquire}
+        if eyes:
+            options = {"face_px": tuple(args.eye_face_px)} if args.eye_face_px else {}
+        else:
+            options = {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands, "photos": photos,
+                       "photo_fraction": args.photo_share, "acquire_fraction": args.acquire}
         render_split(args.out, split, count, args.seed, args.workers, args.size, args.crop_scale, args.task, **options)
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min -> {args.out}", file=sys.stderr)
     return 0
