@@ -65,6 +65,7 @@ KIND_TRACK, KIND_DETECT, KIND_NEGATIVE, KIND_ACQUIRE = 0, 1, 2, 3
 EYE_SIZE = 32            # eye crop side in pixels
 EYE_SCALE = 2.0          # eye crop side = EYE_SCALE x the eye's corner distance
 EYE_CANVAS = 144
+EYE_CANVAS_FACE = 80     # the face width EYE_CANVAS is for: --eye-face-px scales the canvas and the centre's jitter by it
 EYE_FACE_PX = (60, 100)  # the eye is then 10-17 px wide: about 1:1 in the 32 px crop
 # --eye-face-px (session 33, EK): a wider range, log-uniform, the canvas growing with the face. The real clips' eyes are
 # 36-58 px wide, so their crops shrink the image 2-4x and show sharp lids, which 1:1 renders never draw.
@@ -210,9 +211,9 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
 
 def eye_render_size(rng: np.random.Generator, face_px: tuple[int, int]) -> tuple[int, int]:
     """(face width, canvas side) in pixels of one eye-task render with ``--eye-face-px``: the face log-uniform in
-    ``face_px``, the canvas growing with it (EYE_CANVAS at an 80 px face) so that the eyes stay inside it."""
+    ``face_px``, the canvas growing with it (EYE_CANVAS at EYE_CANVAS_FACE) so that the eyes stay inside it."""
     width = int(round(math.exp(rng.uniform(*np.log(face_px)))))
-    return width, int(round(EYE_CANVAS * width / 80))
+    return width, int(round(EYE_CANVAS * width / EYE_CANVAS_FACE))
 
 
 def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, eye_scale: float = EYE_SCALE,
@@ -232,7 +233,7 @@ def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, ey
         width, canvas = int(rng.integers(*EYE_FACE_PX)), EYE_CANVAS
     else:
         width, canvas = eye_render_size(rng, face_px)
-        center = tuple(canvas / 2 + rng.normal(0, 4 * width / 80, 2))
+        center = tuple(canvas / 2 + rng.normal(0, 4 * width / EYE_CANVAS_FACE, 2))
     img, pts, info = render(params, width=canvas, height=canvas, face_px=width, center=center, rng=rng)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
