@@ -119,11 +119,7 @@ class FeatureOptions:
     # its lids read: a smile's or a squeeze's slit keeps the iris in view, and the lid points alone read
     # it as shut (session 29, docs/model.md). Only for an eye stage that says so (LandmarkResult.eye_open).
     open_probability: float = 0.5
-    # One eye shut this long with the other open is a wink. A blink's lids close in about 0.1 s and keep
-    # the eye covered for at most 0.3 s (Stern, Walrath & Goldstein 1984), both eyes together, so an eye
-    # read shut for longer than that while the other reads open is not a blink whose second eye is read
-    # late (0.12 s until session 34: a closure whose eyes were read shut 0.2 s apart became a wink).
-    wink_min_s: float = 0.3
+    wink_min_s: float = 0.12             # one eye closed this long with the other open is a wink
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300
     min_history: int = 10
@@ -262,16 +258,12 @@ class FeatureExtractor:
 
     def _eye_events(self, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
         """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed,
-        or once one is closed and the other has read half shut (eyeBlink ``open_at`` or more) on most of
-        the episode's frames, two at least; 'wink_<side>' once one eye has stayed closed ``wink_min_s``
-        while the other read open (below ``open_at``) on most of the episode's frames and never closed.
-        An eye in ``seen_open`` (the eye stage sees it open) does not close, and reads open.
+        'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other read open (eyeBlink
+        below ``open_at``) on most of the episode's frames and never closed. An eye in ``seen_open``
+        (the eye stage sees it open) does not close.
 
         "Most", not "every": one frame of the open eye a hair over ``open_at`` used to cancel a wink,
-        so a few hundredths of landmark noise decided whether a wink was reported at all. A half shut
-        other eye makes a blink because a blink shuts both eyes: landmark blink detectors average the
-        two eyes' aspect ratios for that reason (Soukupova & Cech 2016), so that one eye read half shut
-        does not hide the blink (session 34: a face model placing one eye's crop 0.1 of its width off)."""
+        so a few hundredths of landmark noise decided whether a wink was reported at all."""
         o = self.options
         for side, v in (("L", blink_left), ("R", blink_right)):
             if self._closed[side] and v < o.open_at:
@@ -293,13 +285,10 @@ class FeatureExtractor:
             return events
         if ep["done"]:
             return events
-        other = "R" if closed_l else "L"
+        other = blink_right if closed_l else blink_left
         ep["frames"] += 1
-        ep["other_open"] += (blink_right if closed_l else blink_left) < o.open_at or seen_open[other]
-        if ep["frames"] >= 2 and 2 * ep["other_open"] < ep["frames"]:
-            events.append("blink")
-            ep["done"] = True
-        elif self._t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
+        ep["other_open"] += other < o.open_at
+        if self._t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
             events.append("wink_left" if closed_l else "wink_right")
             ep["done"] = True
         return events

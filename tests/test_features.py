@@ -124,45 +124,25 @@ def test_blink_is_one_event_even_when_eyes_close_a_frame_apart():
 def test_wink_needs_the_other_eye_open_and_a_minimum_duration():
     fx = FeatureExtractor()
     warm(fx)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3) == ["wink_left"]         # 0.4 s
-    assert run_eyes(fx, [(1, 1)] + [(1.0, 0.0)] * 12 + [(1, 1)] * 3, t0=3) == ["wink_right"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3) == ["wink_left"]
+    assert run_eyes(fx, [(1, 1)] + [(1.0, 0.0)] * 6 + [(1, 1)] * 3, t0=3) == ["wink_right"]
     assert run_eyes(fx, [(1, 1), (0.0, 1.0), (1, 1), (1, 1)], t0=4) == []     # a twitch, not a wink
-    # 0.2 s: no longer than a blink keeps an eye covered, so not yet a wink (its other eye may be read late)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3, t0=5) == []
-
-
-def test_a_blink_whose_second_eye_is_read_shut_late_is_one_blink():
-    # one eye read shut 0.2 s before the other, which reads open meanwhile (openness 0.79: eyeBlink 0.3)
-    fx = FeatureExtractor()
-    warm(fx)
-    seq = [(1, 1)] + [(0.0, 0.79)] * 6 + [(0.0, 0.0)] * 10 + [(1, 1)] * 3
-    assert run_eyes(fx, seq) == ["blink"]
-
-
-def test_one_eye_shut_and_the_other_half_shut_is_a_blink():
-    # a blink in which one eye never reads quite shut (openness 0.6: eyeBlink 0.57, under close_at)
-    fx = FeatureExtractor()
-    warm(fx)
-    events, t = [], 2.0
-    for i, (l, r) in enumerate([(1, 1)] + [(0.0, 0.6)] * 3 + [(1, 1)] * 3):
-        events += [(e, i) for e in fx.update(face(eye_l=l, eye_r=r), t + i / 30).events]
-    assert events == [("blink", 2)]                 # on its second reading, not its first
 
 
 def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
     fx = FeatureExtractor()
     warm(fx)
     # openness 0.7 is eyeBlink 0.43: above open_at, below close_at (a reading, not a closure)
-    seq = [(1, 1)] + [(0.0, 1.0)] * 2 + [(0.0, 0.7)] + [(0.0, 1.0)] * 9 + [(1, 1)] * 3
+    seq = [(1, 1)] + [(0.0, 1.0)] * 2 + [(0.0, 0.7)] + [(0.0, 1.0)] * 3 + [(1, 1)] * 3
     assert run_eyes(fx, seq) == ["wink_left"]
 
 
-def test_a_half_shut_other_eye_makes_a_blink_not_a_wink():
+def test_a_half_shut_other_eye_makes_no_wink():
     fx = FeatureExtractor()
     warm(fx)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 12 + [(1, 1)] * 3) == ["blink"]
-    # ... as does an other eye that reads open on only half the frames
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7), (0.0, 1.0)] * 6 + [(1, 1)] * 3, t0=3) == ["blink"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 6 + [(1, 1)] * 3) == []
+    # ... nor does an other eye that reads open on only half the frames
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=3) == []
 
 
 def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids():
@@ -172,15 +152,15 @@ def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids()
         return sum((fx.update(face(eye_l=l, eye_r=r), t0 + i / 30, p).events
                     for i, ((l, r), p) in enumerate(zip(seq, eye_open))), [])
     # a smile's slit in the face's right eye (points 36-41: eye_open's first) while the left stays open
-    slit = [(1, 1)] + [(1.0, 0.15)] * 12 + [(1, 1)] * 3
-    assert run(slit, [None] * 16, 2.0) == ["wink_right"]                      # the lids alone: a wink
-    assert run(slit, [(0.9, 0.95)] * 16, 2.0) == []                           # seen open: none
-    assert run(slit, [(float("nan"), 0.95)] * 16, 2.0) == ["wink_right"]      # not read: the lids decide
+    slit = [(1, 1)] + [(1.0, 0.15)] * 8 + [(1, 1)] * 3
+    assert run(slit, [None] * 12, 2.0) == ["wink_right"]                      # the lids alone: a wink
+    assert run(slit, [(0.9, 0.95)] * 12, 2.0) == []                           # seen open: none
+    assert run(slit, [(float("nan"), 0.95)] * 12, 2.0) == ["wink_right"]      # not read: the lids decide
     # a real closure that the eye stage sees shut is still a blink, and a wink still a wink
     shut = [(1, 1)] + [(0.0, 0.0)] * 4 + [(1, 1)] * 3
     assert run(shut, [(0.9, 0.9)] + [(0.1, 0.2)] * 4 + [(0.9, 0.9)] * 3, 2.0) == ["blink"]
-    wink = [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3
-    assert run(wink, [(0.9, 0.9)] + [(0.9, 0.1)] * 12 + [(0.9, 0.9)] * 3, 2.0) == ["wink_left"]
+    wink = [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3
+    assert run(wink, [(0.9, 0.9)] + [(0.9, 0.1)] * 6 + [(0.9, 0.9)] * 3, 2.0) == ["wink_left"]
 
 
 def test_hysteresis_ignores_flicker_around_one_threshold():
