@@ -7,6 +7,7 @@
     python -m facemocap.server.measure pipeline           # per-stage ms, one core, a real clip at 640x480
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
     python -m facemocap.server.measure events             # blink/wink events: labelled real clips, synthetic face
+    python -m facemocap.server.measure events --moves     # ... and each clip moved by a pixel or two (test-retest)
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
 
@@ -359,18 +360,23 @@ def _allocentric(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
 TRUTH_EVENT_NAMES = {"blink": "blink", "wink_left": "wink_right", "wink_right": "wink_left"}
 
 
-def match_events(episodes, found, slack: int = 3) -> int:
-    """How many true episodes ``(name, first, last)`` a found event ``(name, frame)`` matches: the same
-    kind, fired within the episode or ``slack`` frames around it, at most one event per episode. A found
-    event that matches nothing (a wrong kind included) is a false event."""
-    matched, used = 0, set()
-    for name, a, b in episodes:
+def matched_episodes(episodes, found, slack: int = 3) -> list[int]:
+    """The true episodes ``(name, first, last)`` (their indices) that a found event ``(name, frame)``
+    matches: the same kind, fired within the episode or ``slack`` frames around it, at most one event
+    per episode. A found event that matches nothing (a wrong kind included) is a false event."""
+    hits, used = [], set()
+    for j, (name, a, b) in enumerate(episodes):
         for k, (e, i) in enumerate(found):
             if k not in used and e == name and a - slack <= i <= b + slack:
-                matched += 1
+                hits.append(j)
                 used.add(k)
                 break
-    return matched
+    return hits
+
+
+def match_events(episodes, found, slack: int = 3) -> int:
+    """How many true episodes the found events match (``matched_episodes``)."""
+    return len(matched_episodes(episodes, found, slack))
 
 
 def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) -> dict:
@@ -467,26 +473,62 @@ CLIP_EVENTS = {
 }
 
 
-def clip_events_report(pipeline, path: Path, episodes) -> dict:
-    """The live pipeline's blink/wink events on a clip (timed at its own frame rate) against labelled episodes."""
+# Test-retest (session 34): the same clip moved by a pixel or two, or scaled by 2 %, as two takes of one
+# scene would be framed. Events are thresholds on eye openness, and the shipped pair's own events on d3,
+# d18 and WDA came out 13 to 16 matched with 0 or 1 false over these moves (unmoved: 15 / 0), so one
+# run's count differs between models by less than it differs between moves. The first move is none.
+EVENT_MOVES = ((0, 0, 1.0), (1, 0, 1.0), (0, 1, 1.0), (-1, 0, 1.0), (0, -1, 1.0), (2, 1, 1.0), (-1, 2, 1.0),
+               (1, -2, 1.0), (0, 0, 0.98), (0, 0, 1.02))
+
+
+def moved(image: np.ndarray, dx: float, dy: float, scale: float) -> np.ndarray:
+    """``image`` scaled about its centre and shifted by (dx, dy) pixels, the border repeated."""
+    import cv2
+    if (dx, dy, scale) == (0, 0, 1.0):
+        return image
+    h, w = image.shape[:2]
+    cx, cy = (w - 1) / 2, (h - 1) / 2                 # the centre pixel stays put (pixel centres at integers)
+    m = np.array([[scale, 0.0, (1 - scale) * cx + dx], [0.0, scale, (1 - scale) * cy + dy]])
+    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def clip_events_report(pipeline, path: Path, episodes, move: tuple[float, float, float] = (0, 0, 1.0)) -> dict:
+    """The live pipeline's blink/wink events on a clip (timed at its own frame rate) against labelled
+    episodes; ``move`` (dx, dy, scale) moves every frame first (``moved``)."""
     fps, found = clip_fps(path), []
     for i, image in enumerate(_frames(path)):
-        found += [(e, i) for e in pipeline.process(image, int(i * 1e9 / fps)).events]
-    matched = match_events(episodes, found)
-    return {"episodes": len(episodes), "detected_events": len(found), "matched": matched,
-            "false_events": len(found) - matched, "events": [f"{e}@{i}" for e, i in found]}
+        found += [(e, i) for e in pipeline.process(moved(image, *move), int(i * 1e9 / fps)).events]
+    hits = matched_episodes(episodes, found)
+    return {"episodes": len(episodes), "detected_events": len(found), "matched": len(hits),
+            "false_events": len(found) - len(hits), "events": [f"{e}@{i}" for e, i in found], "hits": hits}
+
+
+def retest_summary(episodes, reports: list[dict]) -> dict:
+    """One clip's events over several moves: matched and false (mean, fewest, most), and each episode's
+    share of the moves that found it ("<event>@<first frame>": share)."""
+    matched = np.array([r["matched"] for r in reports], float)
+    false = np.array([r["false_events"] for r in reports], float)
+    found = {f"{name}@{a}": sum(j in r["hits"] for r in reports) / len(reports)
+             for j, (name, a, _) in enumerate(episodes)}
+    return {"moves": len(reports), "matched_mean": float(matched.mean()), "matched_range": [int(matched.min()), int(matched.max())],
+            "false_mean": float(false.mean()), "false_range": [int(false.min()), int(false.max())], "episodes_found": found}
 
 
 def cmd_events(args) -> None:
-    """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults)."""
+    """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults).
+    ``--moves``: each real clip also under every EVENT_MOVES move, and a summary line per clip."""
     from facemocap.synth import SyntheticFace
     for name, episodes in CLIP_EVENTS.items():
         path = SHARED_VIDEOS / f"{name}.mp4"
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
             continue
-        pipeline = _pipeline(args)
-        print(json.dumps({"clip": name, **clip_events_report(pipeline, path, episodes)}))
+        reports = []
+        for move in EVENT_MOVES if args.moves else EVENT_MOVES[:1]:
+            reports.append(clip_events_report(_pipeline(args), path, episodes, move))
+            print(json.dumps({"clip": name, **({"move": list(move)} if args.moves else {}), **reports[-1]}), flush=True)
+        if args.moves:
+            print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
     face = SyntheticFace(width=640, height=480, fps=30, seed=0)
     report = synthetic_report(_pipeline(args), face, face.frames)
     print(json.dumps({"clip": "synthetic", **{k: report[k] for k in (
@@ -524,6 +566,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("clips")
     p.set_defaults(func=cmd_clips)
     p = sub.add_parser("events")
+    p.add_argument("--moves", action="store_true",
+                   help="also each real clip moved by 1-2 px or scaled by 2 %% (test-retest), with a summary")
     p.set_defaults(func=cmd_events)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from facemocap.server.measure import CLIP_EVENTS, clip_events_report, match_events, synthetic_report
+import numpy as np
+
+from facemocap.server.measure import (
+    CLIP_EVENTS, EVENT_MOVES, clip_events_report, match_events, matched_episodes, moved, retest_summary, synthetic_report,
+)
 from facemocap.server.pipeline import Pipeline, PipelineOptions
 
 
@@ -14,6 +18,30 @@ def test_an_event_matches_one_episode_of_its_kind_near_it():
     assert match_events(episodes, [("blink", 6), ("wink_left", 54)]) == 0       # 4 frames off
     assert match_events(episodes, [("wink_right", 11), ("blink", 45)]) == 0     # wrong kinds
     assert match_events(episodes, [("blink", 10), ("blink", 11)]) == 1          # one event per episode
+    assert matched_episodes(episodes, [("wink_left", 45), ("blink", 99)]) == [1]
+
+
+def test_a_move_shifts_and_scales_the_frame_and_the_first_move_is_none():
+    image = np.random.default_rng(0).integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    assert EVENT_MOVES[0] == (0, 0, 1.0) and moved(image, *EVENT_MOVES[0]) is image
+    right = moved(image, 1, 0, 1.0)
+    assert np.array_equal(right[:, 1:], image[:, :-1]) and np.array_equal(right[:, 0], image[:, 0])   # border repeated
+    down = moved(image, 0, 2, 1.0)
+    assert np.array_equal(down[2:], image[:-2])
+    dot = np.zeros((41, 61), np.uint8)
+    dot[20, 50] = 255
+    y, x = np.unravel_index(np.argmax(moved(dot, 0, 0, 0.9)), dot.shape)
+    assert (y, x) == (20, 48)                     # 20 px right of the centre pixel (30) becomes 18
+
+
+def test_the_retest_summary_counts_each_episode_over_the_moves():
+    episodes = [("blink", 10, 12), ("wink_left", 40, 50)]
+    reports = [{"matched": 2, "false_events": 0, "hits": [0, 1]}, {"matched": 1, "false_events": 1, "hits": [0]},
+               {"matched": 1, "false_events": 2, "hits": [0]}, {"matched": 0, "false_events": 0, "hits": []}]
+    s = retest_summary(episodes, reports)
+    assert s["moves"] == 4 and s["matched_mean"] == 1.0 and s["matched_range"] == [0, 2]
+    assert s["false_mean"] == 0.75 and s["false_range"] == [0, 2]
+    assert s["episodes_found"] == {"blink@10": 0.75, "wink_left@40": 0.25}
 
 
 @pytest.mark.slow
