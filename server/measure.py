@@ -8,6 +8,7 @@
     python -m facemocap.server.measure clips              # face-present rate / re-acquisition, real clips
     python -m facemocap.server.measure events             # blink/wink events: labelled real clips, synthetic face
     python -m facemocap.server.measure events --moves     # ... and each clip moved by a pixel or two (test-retest)
+    python -m facemocap.server.measure events --synthetic-seeds 10   # ... and ten synthetic faces, not one
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
 
@@ -516,8 +517,13 @@ def retest_summary(episodes, reports: list[dict]) -> dict:
 
 def cmd_events(args) -> None:
     """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults).
-    ``--moves``: each real clip also under every EVENT_MOVES move, and a summary line per clip."""
+    ``--moves``: each real clip also under every EVENT_MOVES move, and a summary line per clip.
+    ``--synthetic-seeds N``: the synthetic source as N faces (seeds 0..N-1: identity, look, background), and
+    their totals; its second wink comes with the head turned about 30 degrees, where eye stages read open eyes
+    narrow (docs/model.md, session 34: the shipped pair 49 of 50 over ten seeds, one false)."""
     from facemocap.synth import SyntheticFace
+    if args.synthetic_seeds < 1:
+        raise SystemExit(f"--synthetic-seeds must be 1 or more, not {args.synthetic_seeds}")
     for name, episodes in CLIP_EVENTS.items():
         path = SHARED_VIDEOS / f"{name}.mp4"
         if not path.is_file():
@@ -529,10 +535,16 @@ def cmd_events(args) -> None:
             print(json.dumps({"clip": name, **({"move": list(move)} if args.moves else {}), **reports[-1]}), flush=True)
         if args.moves:
             print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
-    face = SyntheticFace(width=640, height=480, fps=30, seed=0)
-    report = synthetic_report(_pipeline(args), face, face.frames)
-    print(json.dumps({"clip": "synthetic", **{k: report[k] for k in (
-        "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}))
+    totals = np.zeros(3, int)
+    for seed in range(args.synthetic_seeds):
+        face = SyntheticFace(width=640, height=480, fps=30, seed=seed)
+        report = synthetic_report(_pipeline(args), face, face.frames)
+        totals += [report["true_eye_episodes"], report["matched"], report["false_events"]]
+        print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}), **{k: report[k] for k in (
+            "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
+    if args.synthetic_seeds > 1:
+        print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
+                          **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
 
 
 # --- entry -----------------------------------------------------------------------------------------
@@ -568,6 +580,8 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("events")
     p.add_argument("--moves", action="store_true",
                    help="also each real clip moved by 1-2 px or scaled by 2 %% (test-retest), with a summary")
+    p.add_argument("--synthetic-seeds", type=int, default=1, metavar="N",
+                   help="the synthetic source as N faces, seeds 0..N-1 (default 1: the daemon's demo face)")
     p.set_defaults(func=cmd_events)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)

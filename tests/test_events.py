@@ -75,3 +75,9 @@ def test_measurements_run_the_eye_model_they_are_given():
     given = _pipeline(argparse.Namespace(model=None, eye_model=str(default_model_path("eyes.onnx"))), filter="none")
     assert default.model.eyes is not None and off.model.eyes is None
     assert given.model.eyes is not None and given.options.filter == "none" and given.options.threads == 1
+
+
+def test_the_synthetic_faces_counted_must_be_one_or_more():
+    from facemocap.server.measure import main
+    with pytest.raises(SystemExit, match="1 or more"):
+        main(["events", "--synthetic-seeds", "0"])
