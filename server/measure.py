@@ -476,8 +476,8 @@ CLIP_EVENTS = {
 
 # Test-retest (session 34): the same clip moved by a pixel or two, or scaled by 2 %, as two takes of one
 # scene would be framed. Events are thresholds on eye openness, and the shipped pair's own events on d3,
-# d18 and WDA came out 13 to 16 matched with 0 or 1 false over these moves (unmoved: 15 / 0), so one
-# run's count differs between models by less than it differs between moves. The first move is none.
+# d18 and WDA came out 13 to 16 matched with 0 or 1 false over these moves (unmoved: 15 / 0): one run's
+# count can differ between two takes as much as between two models. The first move is none.
 EVENT_MOVES = ((0, 0, 1.0), (1, 0, 1.0), (0, 1, 1.0), (-1, 0, 1.0), (0, -1, 1.0), (2, 1, 1.0), (-1, 2, 1.0),
                (1, -2, 1.0), (0, 0, 0.98), (0, 0, 1.02))
 

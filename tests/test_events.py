@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import pytest
-
 import numpy as np
+import pytest
 
 from facemocap.server.measure import (
     CLIP_EVENTS, EVENT_MOVES, clip_events_report, match_events, matched_episodes, moved, retest_summary, synthetic_report,
