@@ -58,9 +58,12 @@ class ModelInfo:
 
 
 # facemocap.confidence: "face", a face fills the crop (the tracker's loss signal); "eye_open", the eye in an
-# eye crop is open (its iris in view, not just a wide lid gap); "none", trained to a constant and unused.
+# eye crop is open (its iris in view, not just a wide lid gap); "eye_seen", the crop shows an eye, not the nose or
+# skin the far eye of a turned head hides behind (trained on render_dataset --hidden-eyes negative; below
+# EYE_SEEN_THRESHOLD the face model's points are kept); "none", trained to a constant and unused.
 # Absent: what the models before it meant, the face model's "face" and the eye stage's "none".
-CONFIDENCE_MEANINGS = ("face", "eye_open", "none")
+CONFIDENCE_MEANINGS = ("face", "eye_open", "eye_seen", "none")
+EYE_SEEN_THRESHOLD = 0.5
 _DEFAULT_CONFIDENCE = {"ibug68": "face", "eye6": "none"}
 
 
@@ -191,12 +194,13 @@ class EyeModel:
         eyes, conf = self._session.run(list(OUTPUTS), {self._input: np.stack(batch)})
         eyes = eyes.reshape(2, 6, 2)
         eye_open = np.asarray(conf, np.float32).reshape(2) if self.info.confidence == "eye_open" else None
+        seen = np.asarray(conf).reshape(2) >= EYE_SEEN_THRESHOLD if self.info.confidence == "eye_seen" else (True, True)
         for k, ((side, mirrored, m), eye) in enumerate(zip(matrices, eyes)):
             p = eye.astype(np.float64) * s
             if mirrored:
                 p = p[EYE_MIRROR]
             p = from_crop(p, m)
-            if _plausible_eye(p, points[EYE_POINTS[side]]):
+            if seen[k] and _plausible_eye(p, points[EYE_POINTS[side]]):
                 out[EYE_POINTS[side]] = p
             elif eye_open is not None:
                 eye_open[k] = np.nan        # not an eye: its answer says nothing

@@ -173,7 +173,8 @@ def light_terms(n: np.ndarray, l: np.ndarray, view: np.ndarray):
 
 def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height: int,
           inside: list[Samples] | None = None, window: np.ndarray | None = None):
-    """Render the parts: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W)).
+    """Render the parts: returns (colour float32 (H, W, 3) BGR 0..1, coverage float32 (H, W), depth
+    float32 (H, W): the camera-space z of each pixel's nearest sample, inf where nothing was drawn).
 
     `inside` parts (the mouth's interior) are drawn only where `window` (uint8 (H, W)) is set, so
     that nothing inside the head can poke through the skin elsewhere."""
@@ -194,12 +195,14 @@ def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height
             pcs.append(pc)
             uvs.append(uv)
     image = np.zeros((height, width, 3), np.float32)
+    depth = np.full((height, width), np.inf, np.float32)
     if not kept:
-        return image, np.zeros((height, width), np.float32)
+        return image, np.zeros((height, width), np.float32), depth
     pc = np.concatenate(pcs)
     owner = zbuffer(np.concatenate(uvs), pc[:, 2], width, height)
     hit = owner >= 0
     idx = owner[hit]
+    depth[hit] = pc[idx, 2]
     # Attributes of the winning samples, part by part.
     n = np.empty((len(idx), 3), np.float32)
     albedo = np.empty((len(idx), 3), np.float32)
@@ -227,7 +230,7 @@ def shade(parts: list[Samples], camera: Camera, light: Light, width: int, height
     col = albedo * (light.ambient[None].astype(np.float32) * sky[:, None] + light.color[None].astype(np.float32) * diffuse[:, None])
     col += spec[:, None] * light.color[None].astype(np.float32)
     image[hit] = col
-    return image, hit.astype(np.float32)
+    return image, hit.astype(np.float32), depth
 
 
 def fill_holes(image: np.ndarray, coverage: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

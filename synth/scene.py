@@ -274,7 +274,7 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
         parts += body_samples(head, look, spacing, y_bottom_img, cam_pos, cam.rotation.T @ body_rot, PIVOT,
                               cam.project, (width, height), rng)
     light = light_of(params.lighting)
-    fg, cov = shade(parts, cam, light, width, height, interior, window)
+    fg, cov, depth = shade(parts, cam, light, width, height, interior, window)
     fg, cov = fill_holes(fg, cov)
 
     if background is None:
@@ -305,8 +305,27 @@ def render(params: FaceParams, width: int = 160, height: int = 160, face_px: flo
         "pucker": float(e.pucker), "brow_frown": float(e.brow_frown),
         "glasses": bool(sc.glasses), "hand": bool(sc.hand), "scale": float(scale),
         "landmarks_3d": lm.astype(np.float32),
+        "landmarks_seen": landmarks_seen(cam.to_camera(lm)[:, 2], pts, depth, spacing),
     }
     return img, pts, info
+
+
+# A landmark is seen when no surface lies more than this in front of it at its pixel (in sample spacings,
+# about a pixel of the face each: a lid point sits on the surface, a far eye behind the nose lies many deeper).
+SEEN_DEPTH_SPACINGS = 4.0
+
+
+def landmarks_seen(z: np.ndarray, pts: np.ndarray, depth: np.ndarray, spacing: float) -> np.ndarray:
+    """(68,) bool: whether each landmark (camera-space depth ``z``, image position ``pts``) is the
+    surface the camera sees there, not hidden behind the head itself (the nose, the cheek of a turned
+    face). Occluders drawn over the image (hands, bars, glasses) do not count: they are not in ``depth``.
+    The nearest surface within a pixel of the point decides, so a pinhole in the samples hides nothing."""
+    h, w = depth.shape
+    near = cv2.erode(np.where(np.isfinite(depth), depth, np.float32(1e9)), np.ones((3, 3), np.uint8))
+    ix = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+    iy = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+    inside = (pts[:, 0] >= 0) & (pts[:, 0] < w) & (pts[:, 1] >= 0) & (pts[:, 1] < h)
+    return inside & (z <= near[iy, ix] + SEEN_DEPTH_SPACINGS * spacing)
 
 
 def _mouth_window(head: HeadShape, e: Expression, cam: Camera, width: int, height: int) -> np.ndarray:

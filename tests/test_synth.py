@@ -553,3 +553,15 @@ def test_an_open_mouth_is_a_lens_joined_at_its_corners_not_a_box():
     assert opening(0.3) > 0.9 * middle                           # near the middle, nearly all of it
     assert opening(0.9) < 0.4 * middle                           # near the corners, little
     assert opening(1.0) < 0.02 * middle                          # joined at the inner corners
+
+
+def test_a_turned_heads_far_eye_is_reported_hidden_and_its_near_eye_seen():
+    """``info["landmarks_seen"]``: the far eye of a head turned 55 degrees lies behind the nose (the eye task
+    makes such crops negatives, render_dataset --hidden-eyes); a frontal face shows both eyes."""
+    base = replace(sample_face(np.random.default_rng(5)), pitch=0.0, roll=0.0)
+    seen = {yaw: render(replace(base, yaw=yaw), width=200, height=200, face_px=120)[2]["landmarks_seen"]
+            for yaw in (0.0, 55.0, -55.0)}
+    assert seen[0.0][36:48].all()
+    assert seen[55.0][36:42].all() and seen[55.0][42:48].sum() < 3       # points 42-47 turn away with +yaw
+    assert seen[-55.0][42:48].all() and seen[-55.0][36:42].sum() < 3
+    assert seen[0.0][48:60].all()                                          # the outer lips face the camera too

@@ -414,3 +414,73 @@ def test_acquisition_crops_are_too_large_positives_of_the_same_faces():
         extent = (pts.max(0) - pts.min(0)).max()                   # crop-normalised: the face is that much smaller
         assert np.all(pts > 0) and np.all(pts < 1) and 0.85 < extent * rd.CROP_SCALE * info[scale] < 1.2
     assert seen >= 10
+
+
+def test_hidden_eyes_become_negatives_with_the_same_images_and_labels():
+    """--hidden-eyes negative changes only conf, and only for eyes the render reports unseen."""
+    from facemocap.server.crop import EYE_POINTS
+    import facemocap.synth as synth
+    seen_counts, render = [], synth.render
+
+    def spy(*a, **k):
+        out = render(*a, **k)
+        seen_counts.append([int(out[2]["landmarks_seen"][EYE_POINTS[s]].sum()) for s in ("left", "right")])
+        return out
+    synth.render = spy
+    try:
+        labelled = [render_dataset.make_eye_samples(36, "val", i) for i in range(24)]
+        marked = [render_dataset.make_eye_samples(36, "val", i, hidden_negative=True) for i in range(24)]
+    finally:
+        synth.render = render
+    counts = seen_counts[24:]
+    assert counts == seen_counts[:24]
+    confs = []
+    for a, b, n in zip(labelled, marked, counts):
+        for (ia, pa, ca, ra), (ib, pb, cb, rb), k in zip(a, b, n):
+            assert np.array_equal(ia, ib) and np.array_equal(pa, pb) and np.array_equal(ra, rb) and ca == 1.0
+            assert cb == (0.0 if k < render_dataset.EYE_SEEN_MIN else 1.0)
+            confs.append(cb)
+    assert 0.0 in confs and 1.0 in confs                 # the 24 renders hold hidden eyes and seen ones
+    assert export_onnx.confidence_meaning("eyes", {"eye_open": 0.0}, {"hidden_eyes": "negative"}) == "eye_seen"
+    assert export_onnx.confidence_meaning("eyes", {"eye_open": 0.0}, {"hidden_eyes": "label"}) == "none"
+    with pytest.raises(ValueError, match="one thing"):
+        export_onnx.confidence_meaning("eyes", {"eye_open": 0.16}, {"hidden_eyes": "negative"})
+
+
+def test_a_resumed_eye_set_refuses_another_hidden_eye_choice(tmp_path):
+    args = ["--task", "eyes", "--out", str(tmp_path), "--count", "1", "--val-count", "1", "--workers", "1"]
+    render_dataset.main(args)
+    with pytest.raises(SystemExit, match="hidden_eyes"):
+        render_dataset.main(args + ["--hidden-eyes", "negative"])
+
+
+def test_an_eye_stage_that_sees_no_eye_leaves_the_face_models_points():
+    """confidence "eye_seen": under EYE_SEEN_THRESHOLD the eye stage's six points for that eye are not used."""
+    from dataclasses import replace as replaced
+    from facemocap.server import landmarks as lm
+    from facemocap.synth import neutral_face, render
+
+    class SeenSays:                      # the packaged eye stage's points, with a given confidence per eye
+        def __init__(self, session, conf):
+            self.session, self.conf = session, np.asarray(conf, np.float32).reshape(2, 1)
+
+        def get_inputs(self):
+            return self.session.get_inputs()
+
+        def get_outputs(self):
+            return self.session.get_outputs()
+
+        def run(self, names, feeds):
+            points, _ = self.session.run(names, feeds)
+            return points, self.conf
+
+    packaged = lm.EyeModel.load()
+    face = LandmarkModel.load(lm.default_model_path(), eyes=False)
+    image, _, _ = render(neutral_face(), width=200, height=200, face_px=110)
+    points = face.predict(image, (100, 100), 180.0).points
+    info = replaced(packaged.info, confidence="eye_seen")
+    both, _ = lm.EyeModel(SeenSays(packaged._session, [0.9, 0.8]), info).refine(image, points)
+    one, _ = lm.EyeModel(SeenSays(packaged._session, [0.9, 0.1]), info).refine(image, points)
+    left, right = lm.EYE_POINTS["left"], lm.EYE_POINTS["right"]
+    assert not np.array_equal(both[left], points[left]) and not np.array_equal(both[right], points[right])
+    assert np.array_equal(one[left], both[left]) and np.array_equal(one[right], points[right])

@@ -35,11 +35,16 @@ VERSION = __version__   # a shipped model carries the version of the package it 
 TOLERANCE = 1e-4  # max |ONNX - PyTorch| on points (crop-normalised) and confidence
 
 
-def confidence_meaning(task: str, config: dict) -> str:
-    """What the exported confidence output says (facemocap.server.landmarks.CONFIDENCE_MEANINGS)."""
+def confidence_meaning(task: str, config: dict, dataset: dict | None = None) -> str:
+    """What the exported confidence output says (facemocap.server.landmarks.CONFIDENCE_MEANINGS): for the
+    eye task, trained with ``eye_open`` whether the eye is open; on a set whose hidden eyes are negatives
+    (render_dataset --hidden-eyes negative) whether an eye is in view; else nothing."""
     if task == "face":
         return "face"
-    return "eye_open" if config.get("eye_open", 0.0) else "none"
+    seen = (dataset or {}).get("hidden_eyes") == "negative"
+    if seen and config.get("eye_open", 0.0):
+        raise ValueError("an eye stage's confidence says one thing: eye_open training on a set with hidden-eye negatives")
+    return "eye_open" if config.get("eye_open", 0.0) else "eye_seen" if seen else "none"
 
 
 def load_checkpoint(path: Path) -> tuple[LandmarkNet, dict]:
@@ -82,7 +87,7 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
         "facemocap.std": str(STD),
         "facemocap.crop_scale": str(state["crop_scale"]),
         "facemocap.landmark_order": ORDER[task],
-        "facemocap.confidence": confidence_meaning(task, state["config"]),
+        "facemocap.confidence": confidence_meaning(task, state["config"], state.get("dataset")),
         "facemocap.version": VERSION,
         "facemocap.training_data": recipe,
     }

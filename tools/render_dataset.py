@@ -70,6 +70,11 @@ EYE_FACE_PX = (60, 100)  # the eye is then 10-17 px wide: about 1:1 in the 32 px
 # --eye-face-px (session 33, EK): a wider range, log-uniform, the canvas growing with the face. The real clips' eyes are
 # 36-58 px wide, so their crops shrink the image 2-4x and show sharp lids, which 1:1 renders never draw.
 EYE_MAX_YAW = 50.0       # beyond this the far eye is mostly hidden
+# --hidden-eyes negative (session 35): an eye the camera does not see (fewer than EYE_SEEN_MIN of its six points are the
+# surface in view: the far eye behind the nose, an eye under hair) is a crop of skin or background, so its sample is a
+# negative (conf 0: no point loss, the confidence learns "no eye here") instead of six labels on bare skin. Past 40 degrees
+# of yaw that is about half the eyes rendered, at 30-40 degrees 18 %, below 20 degrees 2 % (seed 35, 300 renders).
+EYE_SEEN_MIN = 3
 EYE_INFO_KEYS = ("yaw", "pitch", "openness", "mirrored", "shift", "scale", "angle_err")
 # -----------------------------------------------------------------------------
 
@@ -217,9 +222,10 @@ def eye_render_size(rng: np.random.Generator, face_px: tuple[int, int]) -> tuple
 
 
 def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, eye_scale: float = EYE_SCALE,
-                     face_px: tuple[int, int] | None = None):
+                     face_px: tuple[int, int] | None = None, hidden_negative: bool = False):
     """Two samples (left eye, mirrored right eye) from one render, determined by (seed, split, index).
-    ``face_px``: None, EYE_FACE_PX on a fixed canvas (v0.20.0's data); else ``eye_render_size``'s range."""
+    ``face_px``: None, EYE_FACE_PX on a fixed canvas (v0.20.0's data); else ``eye_render_size``'s range.
+    ``hidden_negative``: an eye the camera does not see (EYE_SEEN_MIN) gets conf 0, not 1 (the same image and labels)."""
     from dataclasses import replace
 
     from facemocap.server.crop import EYE_MIRROR, EYE_POINTS, crop, crop_for_eye, eye_crop_matrix, to_crop
@@ -253,7 +259,9 @@ def make_eye_samples(seed: int, split: str, index: int, size: int = EYE_SIZE, ey
                   "mirrored": float(mirrored), "shift": float(np.hypot(*shift) / width), "scale": scale,
                   "angle_err": angle_err}
         row = np.array([float(values[k]) for k in EYE_INFO_KEYS], np.float32)
-        out.append((crop(gray, m, size), (points / size).astype(np.float32), np.float32(1.0), row))
+        seen = int(info["landmarks_seen"][EYE_POINTS[side]].sum())
+        conf = 0.0 if hidden_negative and seen < EYE_SEEN_MIN else 1.0
+        out.append((crop(gray, m, size), (points / size).astype(np.float32), np.float32(conf), row))
     return out
 
 
@@ -368,6 +376,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eye-face-px", type=int, nargs=2, metavar=("LO", "HI"),
                     help=f"eyes task: face widths drawn log-uniform in LO-HI px on a canvas that grows with them "
                          f"(default: {EYE_FACE_PX[0]}-{EYE_FACE_PX[1]} px, uniform, on a {EYE_CANVAS} px canvas)")
+    ap.add_argument("--hidden-eyes", choices=("label", "negative"), default="label",
+                    help="eyes task: an eye the camera does not see (behind the nose, under hair) keeps its six labels "
+                         "(label, the default and every eye stage's data before session 35) or is a negative sample")
     ap.add_argument("--acquire", type=float, default=0.0,
                     help=f"face task: share of positive renders whose first crop is {ACQUIRE_SCALE[0]}-{ACQUIRE_SCALE[1]}x too large (default 0)")
     args = ap.parse_args(argv)
@@ -394,13 +405,14 @@ def main(argv: list[str] | None = None) -> int:
             "acquire_fraction": 0.0 if eyes else args.acquire,
             "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else CANVAS,
             "face_px": list(args.eye_face_px or EYE_FACE_PX) if eyes else list(FACE_PX),
+            "hidden_eyes": args.hidden_eyes if eyes else None,
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"
     if meta_path.exists():
         old = json.loads(meta_path.read_text())
         # sets rendered before these options had none of them
         before = {"lookalike_fraction": 0.0, "hand_fraction": 0.0, "photo_fraction": 0.0, "photos": None,
-                  "acquire_fraction": 0.0}
+                  "acquire_fraction": 0.0, "hidden_eyes": "label" if eyes else None}
         for key in ("input_size", "crop_scale", "seed", "shard", *before):
             if old.get(key, before.get(key)) != meta[key]:
                 raise SystemExit(f"{meta_path}: {key} is {old.get(key)!r}, not {meta[key]!r}; use another --out")
@@ -411,6 +423,8 @@ def main(argv: list[str] | None = None) -> int:
     for split, count in (("val", args.val_count), ("train", args.count)):
         if eyes:
             options = {"face_px": tuple(args.eye_face_px)} if args.eye_face_px else {}
+            if args.hidden_eyes == "negative":
+                options["hidden_negative"] = True
         else:
             options = {"lookalike_fraction": args.lookalikes, "hand_fraction": args.hands, "photos": photos,
                        "photo_fraction": args.photo_share, "acquire_fraction": args.acquire}
