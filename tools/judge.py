@@ -106,8 +106,8 @@ def summary(results: dict[str, object]) -> dict:
         }
     videos = {c: results[f"video-{c}"] for c in VIDEO_CLIPS if results.get(f"video-{c}")}
     if len(videos) == len(VIDEO_CLIPS):
-        corr = {f"{c}:{k}": round(v["measures"][k]["correlation"], 3) for c, v in videos.items() for k in EYE_MEASURES}
-        out["eye_correlations"] = {"mean": round(sum(corr.values()) / len(corr), 3), **corr}
+        corr = {f"{c}:{k}": v["measures"][k]["correlation"] for c, v in videos.items() for k in EYE_MEASURES}
+        out["eye_correlations"] = {k: round(v, 3) for k, v in {"mean": sum(corr.values()) / len(corr), **corr}.items()}
     for name in ("afw-val-gt", "afw-val-detect", "afw-gt", "afw-detect", "renders-gt"):
         s = results.get(name)
         if s:
@@ -133,12 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     for path in (args.model, args.eye_model if args.eye_model != "none" else None, args.renders):
         if path is not None and not Path(path).exists():
             raise SystemExit(f"not found: {path}")
-    jobs = measurements(args.model, args.eye_model, args.renders, args.synthetic_seeds)
+    every = measurements(args.model, args.eye_model, args.renders, args.synthetic_seeds)
+    jobs = every
     if args.only:
-        unknown = set(args.only.split(",")) - set(jobs)
+        unknown = set(args.only.split(",")) - set(every)
         if unknown:
-            raise SystemExit(f"unknown measurement(s) {', '.join(sorted(unknown))}; there are {', '.join(jobs)}")
-        jobs = {k: v for k, v in jobs.items() if k in args.only.split(",")}
+            raise SystemExit(f"unknown measurement(s) {', '.join(sorted(unknown))}; there are {', '.join(every)}")
+        jobs = {k: v for k, v in every.items() if k in args.only.split(",")}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "pair.json").write_text(json.dumps({"model": args.model, "eye_model": args.eye_model,
                                                     "renders": str(args.renders) if args.renders else None}))
@@ -147,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         for (path, *_), done in zip(todo, pool.map(_run, todo)):
             print(f"  {path.stem} done", file=sys.stderr, flush=True)
-    results = {name: json.loads((args.out / f"{name}.json").read_text()) for name in jobs
+    results = {name: json.loads((args.out / f"{name}.json").read_text()) for name in every    # all on disk, not just --only's
                if (args.out / f"{name}.json").exists()}
     table = summary(results)
     (args.out / "summary.json").write_text(json.dumps(table, indent=1))
