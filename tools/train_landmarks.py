@@ -439,7 +439,7 @@ def evaluate(net: LandmarkNet, val: dict[str, np.ndarray], task: str = "face", e
         a, b = TASKS["eyes"]["lids"][0]
         gap = lambda q: np.linalg.norm(q[:, a] - q[:, b], axis=1) / np.linalg.norm(q[:, 3] - q[:, 0], axis=1)
         m = {"nme": float(errors.mean()), "nme_median": float(np.median(errors)),
-             "opening_corr": float(np.corrcoef(gap(pred), gap(val["points"]))[0, 1])}
+             "opening_corr": float(np.corrcoef(gap(pred[pos]), gap(val["points"][pos]))[0, 1])}   # hidden eyes have no gap
         if eye_open:     # how often the confidence says open / shut where the target is clearly one or the other
             t = open_target(val["info"][pos, EYE_INFO_KEYS.index("openness")], eye_open)
             sure = (t == 0) | (t == 1)
