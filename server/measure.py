@@ -524,7 +524,7 @@ def cmd_events(args) -> None:
     from facemocap.synth import SyntheticFace
     if args.synthetic_seeds < 1:
         raise SystemExit(f"--synthetic-seeds must be 1 or more, not {args.synthetic_seeds}")
-    for name, episodes in CLIP_EVENTS.items():
+    for name, episodes in ({} if args.synthetic_only else CLIP_EVENTS).items():
         path = SHARED_VIDEOS / f"{name}.mp4"
         if not path.is_file():
             print(json.dumps({"clip": name, "error": "not found"}))
@@ -537,10 +537,11 @@ def cmd_events(args) -> None:
             print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
     totals = np.zeros(3, int)
     for seed in range(args.synthetic_seeds):
-        face = SyntheticFace(width=640, height=480, fps=30, seed=seed)
+        face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint)
         report = synthetic_report(_pipeline(args), face, face.frames)
         totals += [report["true_eye_episodes"], report["matched"], report["false_events"]]
-        print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}), **{k: report[k] for k in (
+        print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}),
+                          **({"wink_squint": args.wink_squint} if args.wink_squint else {}), **{k: report[k] for k in (
             "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
     if args.synthetic_seeds > 1:
         print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
@@ -582,6 +583,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="also each real clip moved by 1-2 px or scaled by 2 %% (test-retest), with a summary")
     p.add_argument("--synthetic-seeds", type=int, default=1, metavar="N",
                    help="the synthetic source as N faces, seeds 0..N-1 (default 1: the daemon's demo face)")
+    p.add_argument("--synthetic-only", action="store_true", help="skip the real clips")
+    p.add_argument("--wink-squint", type=float, default=0.0, metavar="S",
+                   help="the synthetic faces' open eye closes by S of each wink, as real winks narrow it (default 0)")
     p.set_defaults(func=cmd_events)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)

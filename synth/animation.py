@@ -51,11 +51,17 @@ class SyntheticFace:
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
                  loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
-                 cache_dir: str | os.PathLike | None = None):
+                 cache_dir: str | os.PathLike | None = None, wink_squint: float = 0.0):
         """cache_dir (default: $FACEMOCAP_SYNTH_CACHE if set, else none) keeps the rendered loop on
-        disk, so that a second SyntheticFace with the same settings starts at full speed."""
+        disk, so that a second SyntheticFace with the same settings starts at full speed.
+        ``wink_squint``: during a wink the open eye closes by this share of the wink (0: stays open, the
+        default; 0.5: half shut at the wink's height). Real winks narrow the other eye: in d3's first wink
+        dlib's points read it at 0.44 of its open size (docs/model.md, session 35)."""
         if width < 64 or height < 64:
             raise ValueError(f"SyntheticFace needs at least 64x64 pixels, got {width}x{height}")
+        if not 0.0 <= wink_squint < 0.8:
+            raise ValueError(f"wink_squint must be from 0 to under 0.8 (the open eye must stay open), got {wink_squint}")
+        self.wink_squint = float(wink_squint)
         if not fps > 0 or not loop_seconds > 0:
             raise ValueError("fps and loop_seconds must be positive")
         self.width, self.height, self.fps = int(width), int(height), float(fps)
@@ -85,7 +91,7 @@ class SyntheticFace:
         self._cache_file = None
         if cache_dir:
             key = json.dumps([self.VERSION, renderer_digest(), self.width, self.height, self.fps, self.seed, self.frames,
-                              self.face_px, self.render_scale])
+                              self.face_px, self.render_scale, *([self.wink_squint] if self.wink_squint else [])])
             self._cache_file = Path(cache_dir) / f"synthface-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
             self._load()
 
@@ -106,9 +112,9 @@ class SyntheticFace:
         for start, side in self.WINKS:
             wink = _bump(t, start, 0.12, 0.35, 0.2)
             if side == "left":
-                left = left - wink
+                left, right = left - wink, right - self.wink_squint * wink
             else:
-                right = right - wink
+                left, right = left - self.wink_squint * wink, right - wink
         talk = _bump(t, 0.3, 0.2, 1.2, 0.2) * (0.5 + 0.5 * np.sin(2 * np.pi * 3.2 * t)) * 0.45
         wide = _bump(t, 2.6, 0.25, 0.4, 0.3)
         smile = 0.9 * _bump(t, 3.7, 0.3, 0.8, 0.3)

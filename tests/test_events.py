@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,24 @@ def test_the_synthetic_faces_counted_must_be_one_or_more():
     from facemocap.server.measure import main
     with pytest.raises(SystemExit, match="1 or more"):
         main(["events", "--synthetic-seeds", "0"])
+
+
+def test_synthetic_only_events_skip_the_clips_and_pass_the_squint_on(monkeypatch, capsys):
+    """``events --synthetic-only --wink-squint S``: only synthetic faces, each with its open eye squinting in winks."""
+    from facemocap.server import measure
+    made = []
+
+    class Face:                                     # no rendering: the report below stands in for the pipeline's
+        def __init__(self, **kw):
+            made.append(kw)
+            self.frames = 1
+    monkeypatch.setattr("facemocap.synth.SyntheticFace", Face)
+    monkeypatch.setattr(measure, "_pipeline", lambda args: None)
+    monkeypatch.setattr(measure, "synthetic_report", lambda p, f, n: {"true_eye_episodes": 5, "detected_events": 5,
+                                                                       "matched": 4, "false_events": 1, "events": []})
+    monkeypatch.setattr(measure, "clip_events_report", lambda *a, **k: pytest.fail("a clip was measured"))
+    measure.main(["events", "--synthetic-only", "--synthetic-seeds", "2", "--wink-squint", "0.5"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [m["wink_squint"] for m in made] == [0.5, 0.5] and [m["seed"] for m in made] == [0, 1]
+    assert rows[-1] == {"clip": "synthetic", "seeds": 2, "true_eye_episodes": 10, "matched": 8, "false_events": 2}
+    assert all(r["wink_squint"] == 0.5 for r in rows[:2])

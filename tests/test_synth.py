@@ -565,3 +565,17 @@ def test_a_turned_heads_far_eye_is_reported_hidden_and_its_near_eye_seen():
     assert seen[55.0][36:42].all() and seen[55.0][42:48].sum() < 3       # points 42-47 turn away with +yaw
     assert seen[-55.0][42:48].all() and seen[-55.0][36:42].sum() < 3
     assert seen[0.0][48:60].all()                                          # the outer lips face the camera too
+
+
+def test_a_squinting_wink_narrows_the_open_eye_and_is_still_a_wink():
+    from facemocap.synth import SyntheticFace
+    plain, squint = SyntheticFace(seed=0), SyntheticFace(seed=0, wink_squint=0.5)
+    (start, side), = [w for w in SyntheticFace.WINKS if w[1] == "left"]
+    i = int(round((start + 0.3) * plain.fps))                 # the left wink at its height
+    a, b = plain.state(i), squint.state(i)
+    assert a["eye_open_left"] == b["eye_open_left"] < 0.2
+    assert a["eye_open_right"] == 1.0 and b["eye_open_right"] == pytest.approx(0.5, abs=0.01)
+    assert b["eye_open_left"] < 0.2 <= b["eye_open_right"]           # the truth's wink test (SyntheticFace.frame)
+    assert plain.state(0) == squint.state(0)                  # nothing else moves
+    with pytest.raises(ValueError, match="wink_squint"):
+        SyntheticFace(wink_squint=0.9)
