@@ -120,6 +120,12 @@ class FeatureOptions:
     # it as shut (session 29, docs/model.md). Only for an eye stage that says so (LandmarkResult.eye_open).
     open_probability: float = 0.5
     wink_min_s: float = 0.12             # one eye closed this long with the other open is a wink
+    # "The other open", relative: its eyeBlink at least this far below the shut eye's. A real wink narrows the other
+    # eye (d3's first: eyeBlink 0.33-0.48, around open_at); with the absolute test, open_at, it was called a blink or
+    # nothing. Chosen on squinting synthetic winks (measure events --wink-squint, ten faces, squint 0 / 0.3 / 0.5:
+    # 49/1, 38/5, 32/17 matched/false before, 49/1, 49/1, 48/2 with 0.15), then judged on the clips by a rule written
+    # first: the shipped pair 14.8 / 0.2 -> 15.3 / 0.0 a take, d13 unchanged (docs/model.md, session 35).
+    wink_margin: float = 0.15
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300
     min_history: int = 10
@@ -257,12 +263,13 @@ class FeatureExtractor:
         return out
 
     def _eye_events(self, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
-        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed,
-        'wink_<side>' once one eye has stayed closed ``wink_min_s`` while the other read open (eyeBlink
-        below ``open_at``) on most of the episode's frames and never closed. An eye in ``seen_open``
-        (the eye stage sees it open) does not close.
+        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed and
+        read within ``wink_margin`` of each other, 'wink_<side>' once one eye has been closed ``wink_min_s``
+        while the other read open -- its eyeBlink at least ``wink_margin`` below the shut eye's -- on most of
+        the episode's frames. The other eye may pass ``close_at`` in a wink (a squint), as long as it stays
+        that much less shut. An eye in ``seen_open`` (the eye stage sees it open) does not close.
 
-        "Most", not "every": one frame of the open eye a hair over ``open_at`` used to cancel a wink,
+        "Most", not "every": one frame of the open eye a hair over the test used to cancel a wink,
         so a few hundredths of landmark noise decided whether a wink was reported at all."""
         o = self.options
         for side, v in (("L", blink_left), ("R", blink_right)):
@@ -278,17 +285,18 @@ class FeatureExtractor:
         if self._episode is None:
             self._episode = {"start": self._t, "done": False, "frames": 0, "other_open": 0}
         ep = self._episode
-        if closed_l and closed_r:
+        apart = blink_left - blink_right             # > 0: the left eye is the more shut
+        if closed_l and closed_r and abs(apart) < o.wink_margin:
             if not ep["done"]:
                 events.append("blink")
             ep["done"] = True
             return events
         if ep["done"]:
             return events
-        other = blink_right if closed_l else blink_left
+        left_shut = apart > 0 if closed_l and closed_r else closed_l
         ep["frames"] += 1
-        ep["other_open"] += other < o.open_at
+        ep["other_open"] += abs(apart) >= o.wink_margin
         if self._t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
-            events.append("wink_left" if closed_l else "wink_right")
+            events.append("wink_left" if left_shut else "wink_right")
             ep["done"] = True
         return events

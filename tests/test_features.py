@@ -137,12 +137,18 @@ def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
     assert run_eyes(fx, seq) == ["wink_left"]
 
 
-def test_a_half_shut_other_eye_makes_no_wink():
+def test_a_wink_is_one_eye_much_more_shut_than_the_other_even_when_the_other_squints():
+    """Session 35: a real wink narrows the other eye (d3's first, eyeBlink 0.33-0.48 there), so "the other open"
+    is relative (``wink_margin``). Until then a half-shut other eye made no wink, and d3's first wink and most
+    squinting synthetic winks were lost or called blinks (docs/model.md)."""
     fx = FeatureExtractor()
     warm(fx)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 6 + [(1, 1)] * 3) == []
-    # ... nor does an other eye that reads open on only half the frames
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=3) == []
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 6 + [(1, 1)] * 3) == ["wink_left"]         # eyeBlink 1.0 and 0.43
+    assert run_eyes(fx, [(1, 1)] + [(0.5, 0.0)] * 6 + [(1, 1)] * 3, t0=3) == ["wink_right"]   # the other 0.71, past close_at
+    # both eyes shut within the margin of each other: a blink, however long
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.05)] * 6 + [(1, 1)] * 3, t0=4) == ["blink"]
+    # ... and an other eye that reads clearly less shut on only half the frames makes no wink
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.0), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=5) == ["blink"]
 
 
 def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids():
