@@ -319,7 +319,9 @@ def landmarks_seen(z: np.ndarray, pts: np.ndarray, depth: np.ndarray, spacing: f
     """(68,) bool: whether each landmark (camera-space depth ``z``, image position ``pts``) is the
     surface the camera sees there, not hidden behind the head itself (the nose, the cheek of a turned
     face). Occluders drawn over the image (hands, bars, glasses) do not count: they are not in ``depth``.
-    The nearest surface within a pixel of the point decides, so a pinhole in the samples hides nothing."""
+    The nearest surface within a pixel of the point decides, so a pinhole in the samples hides nothing.
+    Labels placed on a silhouette (the jaw, the nostril wings) read unseen even on a frontal face, so this
+    is for points on surfaces that face the camera (the eyes: render_dataset --hidden-eyes)."""
     h, w = depth.shape
     near = cv2.erode(np.where(np.isfinite(depth), depth, np.float32(1e9)), np.ones((3, 3), np.uint8))
     ix = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)

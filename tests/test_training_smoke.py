@@ -416,7 +416,7 @@ def test_acquisition_crops_are_too_large_positives_of_the_same_faces():
     assert seen >= 10
 
 
-def test_hidden_eyes_become_negatives_with_the_same_images_and_labels():
+def test_hidden_eyes_become_negatives_with_the_same_images_and_labels(monkeypatch):
     """--hidden-eyes negative changes only conf, and only for eyes the render reports unseen."""
     from facemocap.server.crop import EYE_POINTS
     import facemocap.synth as synth
@@ -426,12 +426,9 @@ def test_hidden_eyes_become_negatives_with_the_same_images_and_labels():
         out = render(*a, **k)
         seen_counts.append([int(out[2]["landmarks_seen"][EYE_POINTS[s]].sum()) for s in ("left", "right")])
         return out
-    synth.render = spy
-    try:
-        labelled = [render_dataset.make_eye_samples(36, "val", i) for i in range(24)]
-        marked = [render_dataset.make_eye_samples(36, "val", i, hidden_negative=True) for i in range(24)]
-    finally:
-        synth.render = render
+    monkeypatch.setattr(synth, "render", spy)
+    labelled = [render_dataset.make_eye_samples(36, "val", i) for i in range(24)]
+    marked = [render_dataset.make_eye_samples(36, "val", i, hidden_negative=True) for i in range(24)]
     counts = seen_counts[24:]
     assert counts == seen_counts[:24]
     confs = []

@@ -7,11 +7,11 @@ import sys
 from pathlib import Path
 
 
-def _eyes(args) -> Path | bool:
+def eye_model_choice(eye_model: str | None) -> Path | bool:
     """--eye-model: unset = the packaged eye model if present, "none" = the face model's own eye points."""
-    if args.eye_model is None:
+    if eye_model is None:
         return True
-    return False if args.eye_model == "none" else Path(args.eye_model)
+    return False if eye_model == "none" else Path(eye_model)
 
 
 def _eval(args) -> int:
@@ -19,7 +19,7 @@ def _eval(args) -> int:
     from facemocap.tools.evaluate import evaluate_set, format_score, plot_ced
 
     try:
-        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model, _eyes(args), args.box_scale,
+        score, details = evaluate_set(Path(args.set_dir), args.box_mode, args.model, eye_model_choice(args.eye_model), args.box_scale,
                                       args.half)
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval: {e}", file=sys.stderr)
@@ -45,7 +45,7 @@ def _eval_video(args) -> int:
     from facemocap.tools.evaluate import compare_video
 
     try:
-        result = compare_video(Path(args.video), Path(args.reference), args.model, args.max_frames, _eyes(args))
+        result = compare_video(Path(args.video), Path(args.reference), args.model, args.max_frames, eye_model_choice(args.eye_model))
     except (FileNotFoundError, ValueError, ModelUnavailable) as e:
         print(f"facemocap eval-video: {e}", file=sys.stderr)
         return 2

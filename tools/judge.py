@@ -27,16 +27,14 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+from facemocap.tools.commands import eye_model_choice
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 AFW = SHARED / "faces-afw"
 VIDEOS = SHARED / "videos"
 VIDEO_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")
 EVENT_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")    # the rules' row (a); d13 is read on its own
 EYE_MEASURES = ("leftEyeWid", "rightEyeWid")
-
-
-def _eyes(eye_model: str | None):
-    return True if eye_model is None else False if eye_model == "none" else Path(eye_model)
 
 
 def _events(model: str | None, eye_model: str | None, seeds: int) -> list[dict]:
@@ -53,14 +51,14 @@ def _events(model: str | None, eye_model: str | None, seeds: int) -> list[dict]:
 def _video(model: str | None, eye_model: str | None, clip: str) -> dict:
     from facemocap.tools.evaluate import compare_video
     result = compare_video(VIDEOS / f"{clip}.mp4", VIDEOS / "dlib-reference" / f"{clip}.jsonl",
-                           Path(model) if model else None, eyes=_eyes(eye_model))
+                           Path(model) if model else None, eyes=eye_model_choice(eye_model))
     result.pop("series")
     return result
 
 
 def _set(model: str | None, eye_model: str | None, set_dir: str, box_mode: str, half: str | None) -> dict:
     from facemocap.tools.evaluate import evaluate_set
-    score, _ = evaluate_set(Path(set_dir), box_mode, Path(model) if model else None, eyes=_eyes(eye_model), half=half)
+    score, _ = evaluate_set(Path(set_dir), box_mode, Path(model) if model else None, eyes=eye_model_choice(eye_model), half=half)
     return score.as_dict()
 
 
