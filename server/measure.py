@@ -9,6 +9,7 @@
     python -m facemocap.server.measure events             # blink/wink events: labelled real clips, synthetic face
     python -m facemocap.server.measure events --moves     # ... and each clip moved by a pixel or two (test-retest)
     python -m facemocap.server.measure events --synthetic-seeds 10   # ... and ten synthetic faces, not one
+    python -m facemocap.server.measure events --synthetic-only --closure-lead 0.2 --feature wink_min_s=0.3
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
 
@@ -18,6 +19,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -29,13 +31,31 @@ FRONTAL_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")
 
 
 def _pipeline(args, **options):
-    """The live pipeline a measurement runs: one thread, ``--model`` and ``--eye-model`` (default: the packaged ones)."""
+    """The live pipeline a measurement runs: one thread, ``--model`` and ``--eye-model`` (default: the packaged ones),
+    and the FeatureOptions values given by ``--feature``."""
+    from facemocap.server.features import FeatureOptions
     from facemocap.server.landmarks import LandmarkModel
     from facemocap.server.pipeline import Pipeline, PipelineOptions
     model = None
     if args.eye_model:
         model = LandmarkModel.load(args.model, eyes=False if args.eye_model == "none" else Path(args.eye_model))
+    features = getattr(args, "feature", None)
+    if features:
+        options["features"] = replace(FeatureOptions(), **dict(features))
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
+
+
+def _feature_option(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` for ``--feature``: NAME a numeric FeatureOptions field."""
+    from facemocap.server.features import FeatureOptions
+    name, sep, value = text.partition("=")
+    numeric = {f.name for f in fields(FeatureOptions) if isinstance(getattr(FeatureOptions, f.name, None), (int, float))}
+    if not sep or name not in numeric:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(sorted(numeric))}; got {text!r}")
+    try:
+        return name, float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{name}'s value must be a number, got {value!r}") from None
 
 
 # --- filters ---------------------------------------------------------------------------------------
@@ -537,11 +557,13 @@ def cmd_events(args) -> None:
             print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
     totals = np.zeros(3, int)
     for seed in range(args.synthetic_seeds):
-        face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint)
+        face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint,
+                             closure_lead=args.closure_lead)
         report = synthetic_report(_pipeline(args), face, face.frames)
         totals += [report["true_eye_episodes"], report["matched"], report["false_events"]]
         print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}),
-                          **({"wink_squint": args.wink_squint} if args.wink_squint else {}), **{k: report[k] for k in (
+                          **({"wink_squint": args.wink_squint} if args.wink_squint else {}),
+                          **({"closure_lead": args.closure_lead} if args.closure_lead is not None else {}), **{k: report[k] for k in (
             "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
     if args.synthetic_seeds > 1:
         print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
@@ -586,6 +608,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--synthetic-only", action="store_true", help="skip the real clips")
     p.add_argument("--wink-squint", type=float, default=0.0, metavar="S",
                    help="the synthetic faces' open eye closes by S of each wink, as real winks narrow it (default 0)")
+    p.add_argument("--closure-lead", type=float, default=None, metavar="L",
+                   help="append to each synthetic face's loop a long closure of both eyes, one eye shutting L s "
+                        "before the other (default: none)")
+    p.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
+                   help="a FeatureOptions value for this measurement (e.g. wink_min_s=0.3); repeatable")
     p.set_defaults(func=cmd_events)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)

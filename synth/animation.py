@@ -1,7 +1,7 @@
 """SyntheticFace: the daemon's built-in animated face, with exact ground truth for every frame.
 
 A seamless loop (default 6 s) of head motion, blinks, winks, talking, a wide-open mouth, a smile
-and raised brows. Each frame's face is rendered once (into a window around the face, at half
+and raised brows (optionally followed by a long closure of both eyes, one leading: ``closure_lead``). Each frame's face is rendered once (into a window around the face, at half
 resolution, then upscaled), kept in memory, and composited over a fixed background, so after the
 first pass through the loop a frame costs about a millisecond (`prerender()` does the first pass up
 front). Frame i and frame i + loop length are identical.
@@ -46,27 +46,43 @@ class SyntheticFace:
 
     BLINKS = (0.9, 3.3, 5.4)          # both eyes, seconds into the loop
     WINKS = ((2.1, "left"), (4.5, "right"))
+    # With ``closure_lead``: a segment appended to the loop in which the head bows, the lids droop and the eyes stay
+    # shut CLOSURE_HOLD s, one eye leading. d3's closures at 56 and 210 are eyes kept shut for seconds while looking
+    # down, one eye read shut 0.2 s before the other; the loop had no such closure (docs/model.md, session 36).
+    CLOSURE_SECONDS = 3.0
+    CLOSURE_HOLD = 1.5
+    CLOSURE_DROOP = 0.25              # the lids' droop as the head bows: open 0.75 of the way before the closure
+    CLOSURE_BOW = -25.0               # pitch, degrees (negative: the head bows)
 
     VERSION = 2                       # bump when the cache file's layout changes
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
                  loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
-                 cache_dir: str | os.PathLike | None = None, wink_squint: float = 0.0):
+                 cache_dir: str | os.PathLike | None = None, wink_squint: float = 0.0,
+                 closure_lead: float | None = None):
         """cache_dir (default: $FACEMOCAP_SYNTH_CACHE if set, else none) keeps the rendered loop on
         disk, so that a second SyntheticFace with the same settings starts at full speed.
         ``wink_squint``: during a wink the open eye closes by this share of the wink (0: stays open, the
         default; 0.5: half shut at the wink's height). Real winks narrow the other eye: in d3's first wink
-        dlib's points read it at 0.44 of its open size (docs/model.md, session 35)."""
+        dlib's points read it at 0.44 of its open size (docs/model.md, session 35).
+        ``closure_lead`` (default None: none): append CLOSURE_SECONDS to the loop, with a long closure of both
+        eyes in which one eye (the left for even seeds, the right for odd) shuts this many seconds before the
+        other; both reopen together. The truth calls it one blink, as a person labelling the frames would."""
         if width < 64 or height < 64:
             raise ValueError(f"SyntheticFace needs at least 64x64 pixels, got {width}x{height}")
         if not 0.0 <= wink_squint < 0.8:
             raise ValueError(f"wink_squint must be from 0 to under 0.8 (the open eye must stay open), got {wink_squint}")
         self.wink_squint = float(wink_squint)
+        if closure_lead is not None and not 0.0 <= closure_lead <= self.CLOSURE_HOLD / 2:
+            raise ValueError(f"closure_lead must be from 0 to {self.CLOSURE_HOLD / 2} s, got {closure_lead}")
+        self.closure_lead = None if closure_lead is None else float(closure_lead)
         if not fps > 0 or not loop_seconds > 0:
             raise ValueError("fps and loop_seconds must be positive")
         self.width, self.height, self.fps = int(width), int(height), float(fps)
         self.seed = int(seed)
-        self.frames = max(1, int(round(loop_seconds * fps)))
+        self.motion_seconds = float(loop_seconds)        # head motion, blinks and winks repeat over this
+        extra = 0.0 if self.closure_lead is None else self.CLOSURE_SECONDS
+        self.frames = max(1, int(round((loop_seconds + extra) * fps)))
         self.loop_seconds = self.frames / self.fps
         self.face_px = float(face_px) if face_px else 0.36 * min(width, height)
         # The face is rendered at about 90 px wide and upscaled (a webcam face is rarely sharper).
@@ -91,7 +107,8 @@ class SyntheticFace:
         self._cache_file = None
         if cache_dir:
             key = json.dumps([self.VERSION, renderer_digest(), self.width, self.height, self.fps, self.seed, self.frames,
-                              self.face_px, self.render_scale, *([self.wink_squint] if self.wink_squint else [])])
+                              self.face_px, self.render_scale, *([self.wink_squint] if self.wink_squint else []),
+                              *([["lead", self.closure_lead]] if self.closure_lead is not None else [])])
             self._cache_file = Path(cache_dir) / f"synthface-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
             self._load()
 
@@ -100,7 +117,9 @@ class SyntheticFace:
         """The animation parameters at frame i (periodic over the loop)."""
         k = int(i) % self.frames
         t = k / self.fps
-        w = 2 * np.pi / self.loop_seconds
+        if t >= self.motion_seconds:               # the appended closure: the loop's first pose, bowed
+            return self._closure_state(t, t - self.motion_seconds)
+        w = 2 * np.pi / self.motion_seconds
         yaw = 28 * np.sin(w * t) + 6 * np.sin(3 * w * t + 0.5)
         pitch = 10 * np.sin(2 * w * t + 1.0)
         roll = 8 * np.sin(w * t + 2.0)
@@ -109,8 +128,10 @@ class SyntheticFace:
         size = self.face_px * (1 + 0.08 * np.sin(w * t + 1.3))
         blink = sum(_bump(t, b, 0.07, 0.05, 0.15) for b in self.BLINKS)
         left = right = 1.0 - blink
+        closure = "blink" if blink > 0 else None
         for start, side in self.WINKS:
             wink = _bump(t, start, 0.12, 0.35, 0.2)
+            closure = f"wink_{side}" if wink > 0 else closure
             if side == "left":
                 left, right = left - wink, right - self.wink_squint * wink
             else:
@@ -125,7 +146,24 @@ class SyntheticFace:
             "eye_open_left": float(np.clip(left, 0, 1)), "eye_open_right": float(np.clip(right, 0, 1)),
             "jaw_open": float(np.clip(talk + wide * 0.85, 0, 1)), "smile": float(smile),
             "brow": float(brows), "gaze_yaw": float(-0.4 * yaw), "gaze_pitch": float(-0.3 * pitch),
+            "closure": closure,
         }
+
+    def _closure_state(self, t: float, u: float) -> dict:
+        """The appended segment, ``u`` s into it: frame 0's pose and face, the head bowing and the lids drooping,
+        then both eyes shut CLOSURE_HOLD s, the leading eye ``closure_lead`` s before the other."""
+        s = self.state(0)
+        bow = _bump(u, 0.0, 0.5, 2.0, 0.5)
+        droop = self.CLOSURE_DROOP * _bump(u, 0.2, 0.3, 2.0, 0.3)
+        lead = self.closure_lead
+        first = _bump(u, 0.6, 0.12, self.CLOSURE_HOLD, 0.2)
+        second = _bump(u, 0.6 + lead, 0.12, self.CLOSURE_HOLD - lead, 0.2)
+        left, right = (first, second) if self.seed % 2 == 0 else (second, first)
+        pitch = s["pitch"] + self.CLOSURE_BOW * bow
+        s.update(t=t, pitch=float(pitch), gaze_pitch=float(-0.3 * pitch),
+                 eye_open_left=float((1 - droop) * (1 - left)), eye_open_right=float((1 - droop) * (1 - right)),
+                 closure="blink" if first > 0 else None)
+        return s
 
     def params(self, i: int) -> FaceParams:
         s = self.state(i)
@@ -160,9 +198,7 @@ class SyntheticFace:
             "yaw": s["yaw"], "pitch": s["pitch"], "roll": s["roll"],
             "eye_open_left": s["eye_open_left"], "eye_open_right": s["eye_open_right"],
             "jaw_open": s["jaw_open"], "smile": s["smile"], "brow": s["brow"],
-            "blink": bool(s["eye_open_left"] < 0.2 and s["eye_open_right"] < 0.2),
-            "wink_left": bool(s["eye_open_left"] < 0.2 <= s["eye_open_right"]),
-            "wink_right": bool(s["eye_open_right"] < 0.2 <= s["eye_open_left"]),
+            **closure_flags(s),
             "face_box": tuple(float(v) for v in (*pts.min(axis=0), *pts.max(axis=0))),
         }
         return img, (x0, y0, ww, wh), truth
@@ -214,6 +250,17 @@ class SyntheticFace:
         _paste(image, face, x0, y0)
         truth = dict(truth, frame=int(i), t=int(i) / self.fps, landmarks=truth["landmarks"].copy())
         return image, truth
+
+
+def closure_flags(state: dict) -> dict[str, bool]:
+    """The truth's blink / wink_left / wink_right for one frame's state: each closure flagged as what the animation
+    made it, on the frames an eye is under 0.2 open, so a long closure whose one eye leads is one blink, not a wink
+    and then a blink. For the loop's own blinks and winks this is the test it always was (both eyes under 0.2; the
+    winking eye under 0.2 and the other not)."""
+    left, right, kind = state["eye_open_left"], state["eye_open_right"], state["closure"]
+    return {"blink": bool(kind == "blink" and min(left, right) < 0.2),
+            "wink_left": bool(kind == "wink_left" and left < 0.2),
+            "wink_right": bool(kind == "wink_right" and right < 0.2)}
 
 
 def _window(img: np.ndarray, x0: int, y0: int, ww: int, wh: int) -> np.ndarray:

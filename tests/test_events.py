@@ -103,3 +103,30 @@ def test_synthetic_only_events_skip_the_clips_and_pass_the_squint_on(monkeypatch
     assert [m["wink_squint"] for m in made] == [0.5, 0.5] and [m["seed"] for m in made] == [0, 1]
     assert rows[-1] == {"clip": "synthetic", "seeds": 2, "true_eye_episodes": 10, "matched": 8, "false_events": 2}
     assert all(r["wink_squint"] == 0.5 for r in rows[:2])
+
+
+def test_events_pass_the_long_closure_and_feature_options_on(monkeypatch, capsys):
+    """``events --closure-lead L --feature wink_min_s=0.3``: each synthetic face gets the long closure, and the pipeline
+    the feature value; a name that is not a numeric FeatureOptions field is refused before anything runs."""
+    from facemocap.server import measure
+    made, pipelines = [], []
+
+    class Face:
+        def __init__(self, **kw):
+            made.append(kw)
+            self.frames = 1
+    monkeypatch.setattr("facemocap.synth.SyntheticFace", Face)
+    real = measure._pipeline
+    monkeypatch.setattr(measure, "_pipeline", lambda args: pipelines.append(real(args)) or pipelines[-1])
+    monkeypatch.setattr(measure, "synthetic_report", lambda p, f, n: {"true_eye_episodes": 6, "detected_events": 6,
+                                                                       "matched": 6, "false_events": 0, "events": []})
+    measure.main(["--eye-model", "none", "events", "--synthetic-only", "--closure-lead", "0.2",
+                  "--feature", "wink_min_s=0.3", "--feature", "wink_margin=0.2"])
+    row = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert made[0]["closure_lead"] == 0.2 and row["closure_lead"] == 0.2
+    features = pipelines[0].options.features
+    assert (features.wink_min_s, features.wink_margin, features.close_at) == (0.3, 0.2, 0.6)   # the rest: defaults
+    for bad in ("wink_min=0.3", "wink_min_s", "wink_min_s=soon"):
+        with pytest.raises(SystemExit):
+            measure.main(["events", "--synthetic-only", "--feature", bad])
+    assert "wink_min_s" in capsys.readouterr().err

@@ -46,7 +46,7 @@ def test_the_summary_adds_the_three_clips_and_keeps_d13_and_the_synthetic_faces_
 
 def test_the_measurements_are_the_rules_and_unknown_ones_are_refused(tmp_path):
     names = list(judge.measurements(None, None, tmp_path, 10))
-    assert names == ["events", *(f"video-{c}" for c in judge.VIDEO_CLIPS), "afw-val-gt", "afw-val-detect",
+    assert names == ["events", "events-closure", *(f"video-{c}" for c in judge.VIDEO_CLIPS), "afw-val-gt", "afw-val-detect",
                      "afw-gt", "afw-detect", "renders-gt"]
     assert "renders-gt" not in judge.measurements(None, None, None, 10)
     if not judge.AFW.is_dir():
@@ -66,3 +66,25 @@ def test_a_measurement_already_on_disk_is_not_run_again(tmp_path, monkeypatch):
     monkeypatch.setattr(judge, "_set", lambda *a: pytest.fail("measured again"))
     judge.main(["--out", str(tmp_path), "--only", "afw-gt", "--jobs", "1"])
     assert json.loads((tmp_path / "summary.json").read_text())["afw-gt"]["gross"] == 3
+
+
+def test_feature_values_reach_both_event_measurements_and_a_mixed_out_is_refused(tmp_path, monkeypatch):
+    jobs = judge.measurements("m.onnx", "none", None, 3, ("wink_min_s=0.3",))
+    commands = []
+    monkeypatch.setattr(judge.subprocess, "run", lambda cmd, **kw: commands.append(cmd) or type(
+        "Run", (), {"returncode": 0, "stdout": '{"clip": "synthetic", "seed": 0}\n', "stderr": ""})())
+    for name in ("events", "events-closure"):
+        function, args = jobs[name]
+        assert function(*args) == [{"clip": "synthetic", "seed": 0}]
+    moves, closure = commands
+    assert moves[moves.index("--feature") + 1] == "wink_min_s=0.3" and "--moves" in moves
+    assert closure[closure.index("--closure-lead") + 1] == str(judge.CLOSURE_LEAD) and "--synthetic-only" in closure
+    assert closure[closure.index("--feature") + 1] == "wink_min_s=0.3" and "--moves" not in closure
+    s = judge.summary({"events-closure": [{"clip": "synthetic", "seed": 0, "true_eye_episodes": 6, "matched": 5,
+                                           "false_events": 1, "events": []}]})
+    assert s["events_closure"] == "5 / 1 of 6 (1 faces)"
+    if not judge.AFW.is_dir():
+        pytest.skip(f"needs ../shared/data beside the repo (not at {judge.SHARED})")
+    (tmp_path / "pair.json").write_text(json.dumps({"model": None, "eye_model": None, "renders": None}))
+    with pytest.raises(SystemExit, match="another --out"):
+        judge.main(["--out", str(tmp_path), "--only", "afw-gt", "--feature", "wink_min_s=0.3"])

@@ -579,3 +579,43 @@ def test_a_squinting_wink_narrows_the_open_eye_and_is_still_a_wink():
     assert plain.state(0) == squint.state(0)                  # nothing else moves
     with pytest.raises(ValueError, match="wink_squint"):
         SyntheticFace(wink_squint=0.9)
+
+
+def test_a_long_closure_with_one_eye_leading_is_one_blink_in_the_truth():
+    # d3's closures at 56 and 210: eyes kept shut for seconds with the head bowed, one eye read shut 0.2 s before
+    # the other. The appended segment makes one; the truth calls it a blink from the first eye's closing.
+    from facemocap.synth import SyntheticFace
+    plain, long = SyntheticFace(seed=0, fps=30), SyntheticFace(seed=0, fps=30, closure_lead=0.2)
+    assert long.frames == plain.frames + int(SyntheticFace.CLOSURE_SECONDS * 30)
+    assert all(plain.state(i) == long.state(i) for i in range(0, plain.frames, 7))   # the loop itself is unchanged
+    states = [long.state(i) for i in range(plain.frames, long.frames)]
+    shut_l = [i for i, s in enumerate(states) if s["eye_open_left"] < 0.2]
+    shut_r = [i for i, s in enumerate(states) if s["eye_open_right"] < 0.2]
+    assert shut_l[0] + 6 == shut_r[0] and shut_l[-1] == shut_r[-1]          # left 0.2 s first; both reopen together
+    assert len(shut_r) / 30 > 1.2                                            # shut together for seconds, not a blink's 0.1
+    assert min(s["pitch"] for s in states) < plain.state(0)["pitch"] - 20   # the head bows
+    assert SyntheticFace(seed=1, closure_lead=0.2).state(plain.frames + shut_l[0])["eye_open_right"] < 0.2  # odd: right
+    from facemocap.synth.animation import closure_flags
+    assert not any(closure_flags(s)["wink_left"] or closure_flags(s)["wink_right"] for s in states)
+    flags = [closure_flags(s)["blink"] for s in states]
+    first, last = flags.index(True), len(flags) - 1 - flags[::-1].index(True)
+    assert all(flags[first:last + 1]) and first == shut_l[0]                # one unbroken blink episode
+    assert long.state(long.frames) == long.state(0)                          # still a seamless loop
+    with pytest.raises(ValueError, match="closure_lead"):
+        SyntheticFace(closure_lead=1.0)
+
+
+def test_the_truth_flags_the_loops_own_blinks_and_winks_as_it_always_did():
+    # The flags now follow each closure's kind (closure_flags); on the loop without the long closure they must be
+    # the old thresholds, or every earlier synthetic figure would move.
+    from facemocap.synth import SyntheticFace
+    from facemocap.synth.animation import closure_flags
+    for face in (SyntheticFace(seed=0), SyntheticFace(seed=3, wink_squint=0.5)):
+        kinds = set()
+        for k in range(face.frames):
+            s = face.state(k)
+            l, r = s["eye_open_left"], s["eye_open_right"]
+            flags = closure_flags(s)
+            assert flags == {"blink": l < 0.2 and r < 0.2, "wink_left": l < 0.2 <= r, "wink_right": r < 0.2 <= l}
+            kinds |= {n for n, v in flags.items() if v}
+        assert kinds == {"blink", "wink_left", "wink_right"}

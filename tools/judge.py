@@ -8,10 +8,15 @@ run resumes where it stopped (delete a file to measure it again):
 
 * ``events``: ``python -m facemocap.server.measure events --moves --synthetic-seeds N`` (the labelled clips'
   blink/wink events over ten takes each, and N synthetic faces);
+* ``events-closure``: ``... events --synthetic-only --synthetic-seeds N --closure-lead 0.2`` (the N faces, each with a
+  long closure whose one eye shuts 0.2 s first, as in d3's closure at 210);
 * ``video-<clip>``: ``facemocap eval-video`` on d3, d18 and WDA against dlib's points (the eye correlations);
 * ``afw-val-gt``, ``afw-val-detect``, ``afw-gt``, ``afw-detect``: ``facemocap eval`` on AFW's validation half
   (which rules may decide on) and on the whole set (which only reports);
 * ``renders-gt``: ``facemocap eval --box-mode gt`` on held-out renders (``tools/synth_set.py``), if given.
+
+``--feature NAME=VALUE`` passes FeatureOptions values to both event measurements (an event rule judged before it
+ships); they are kept in OUT/pair.json, and a run into an OUT made with other ones is refused.
 
 Then OUT/summary.json and a table of the figures the rules use. It decides nothing: a rule is written in the
 model card before its pair is measured, and read against this table after. Until session 35 the same
@@ -37,11 +42,17 @@ EVENT_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")    # the rules' ro
 EYE_MEASURES = ("leftEyeWid", "rightEyeWid")
 
 
-def _events(model: str | None, eye_model: str | None, seeds: int) -> list[dict]:
+CLOSURE_LEAD = 0.2                # s: d3's closure at 210 reads one eye shut 0.2 s before the other
+
+
+def _events(model: str | None, eye_model: str | None, seeds: int, features: tuple[str, ...] = (),
+            closure: bool = False) -> list[dict]:
     cmd = [sys.executable, "-m", "facemocap.server.measure"]
     cmd += ["--model", model] if model else []
     cmd += ["--eye-model", eye_model] if eye_model else []
-    cmd += ["events", "--moves", "--synthetic-seeds", str(seeds)]
+    cmd += ["events", "--synthetic-seeds", str(seeds)]
+    cmd += ["--synthetic-only", "--closure-lead", str(CLOSURE_LEAD)] if closure else ["--moves"]
+    cmd += [a for f in features for a in ("--feature", f)]
     run = subprocess.run(cmd, capture_output=True, text=True)
     if run.returncode:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{run.stderr[-2000:]}")
@@ -62,9 +73,11 @@ def _set(model: str | None, eye_model: str | None, set_dir: str, box_mode: str, 
     return score.as_dict()
 
 
-def measurements(model: str | None, eye_model: str | None, renders: Path | None, seeds: int) -> dict[str, tuple]:
+def measurements(model: str | None, eye_model: str | None, renders: Path | None, seeds: int,
+                 features: tuple[str, ...] = ()) -> dict[str, tuple]:
     """name -> (function, arguments), the longest first (so that two workers finish together)."""
-    jobs = {"events": (_events, (model, eye_model, seeds))}
+    jobs = {"events": (_events, (model, eye_model, seeds, features)),
+            "events-closure": (_events, (model, eye_model, seeds, features, True))}
     jobs.update({f"video-{clip}": (_video, (model, eye_model, clip)) for clip in VIDEO_CLIPS})
     for half in ("val", None):
         for mode in ("gt", "detect"):
@@ -102,6 +115,10 @@ def summary(results: dict[str, object]) -> dict:
             "synthetic_seeds": f"{sum(r['matched'] for r in synthetic)} / {sum(r['false_events'] for r in synthetic)} "
                                f"of {sum(r['true_eye_episodes'] for r in synthetic)} ({len(synthetic)} faces)",
         }
+    closure = [r for r in results.get("events-closure") or [] if "events" in r]
+    if closure:
+        out["events_closure"] = (f"{sum(r['matched'] for r in closure)} / {sum(r['false_events'] for r in closure)} "
+                                 f"of {sum(r['true_eye_episodes'] for r in closure)} ({len(closure)} faces)")
     videos = {c: results[f"video-{c}"] for c in VIDEO_CLIPS if results.get(f"video-{c}")}
     if len(videos) == len(VIDEO_CLIPS):
         corr = {f"{c}:{k}": v["measures"][k]["correlation"] for c, v in videos.items() for k in EYE_MEASURES}
@@ -122,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eye-model", help="eye stage (default: the packaged one; none: off)")
     ap.add_argument("--renders", type=Path, help="held-out renders (tools/synth_set.py), read with labelled boxes")
     ap.add_argument("--synthetic-seeds", type=int, default=10, help="synthetic faces for the events (default 10)")
+    ap.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE",
+                    help="a FeatureOptions value for the event measurements (measure events --feature); repeatable")
     ap.add_argument("--only", help="comma-separated measurement names (default: all)")
     ap.add_argument("--jobs", type=int, default=2, help="measurements run side by side (default 2)")
     ap.add_argument("--out", type=Path, required=True)
@@ -131,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in (args.model, args.eye_model if args.eye_model != "none" else None, args.renders):
         if path is not None and not Path(path).exists():
             raise SystemExit(f"not found: {path}")
-    every = measurements(args.model, args.eye_model, args.renders, args.synthetic_seeds)
+    every = measurements(args.model, args.eye_model, args.renders, args.synthetic_seeds, tuple(args.feature))
     jobs = every
     if args.only:
         unknown = set(args.only.split(",")) - set(every)
@@ -139,8 +158,12 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"unknown measurement(s) {', '.join(sorted(unknown))}; there are {', '.join(every)}")
         jobs = {k: v for k, v in every.items() if k in args.only.split(",")}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "pair.json").write_text(json.dumps({"model": args.model, "eye_model": args.eye_model,
-                                                    "renders": str(args.renders) if args.renders else None}))
+    pair = {"model": args.model, "eye_model": args.eye_model, "renders": str(args.renders) if args.renders else None,
+            "feature": args.feature}
+    kept = json.loads((args.out / "pair.json").read_text()) if (args.out / "pair.json").exists() else None
+    if kept is not None and {"feature": [], **kept} != pair:
+        raise SystemExit(f"{args.out} holds measurements of {kept}, not of {pair}: give another --out")
+    (args.out / "pair.json").write_text(json.dumps(pair))
     todo = [(args.out / f"{name}.json", f, a) for name, (f, a) in jobs.items() if not (args.out / f"{name}.json").exists()]
     print(f"judge: {len(todo)} of {len(jobs)} measurements to run -> {args.out}", file=sys.stderr, flush=True)
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
