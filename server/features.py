@@ -146,6 +146,68 @@ def _clip01(x: float) -> float:
     return float(min(1.0, max(0.0, x)))
 
 
+class EyeEvents:
+    """Blink and wink events from each frame's eyeBlink values: what FeatureExtractor reports, kept apart so that
+    recorded readings can be replayed through other options (``measure replay``)."""
+
+    def __init__(self, options: FeatureOptions | None = None):
+        self.options = options or FeatureOptions()
+        self.record: list | None = None      # a list: each update's [t, blink_left, blink_right, seen L, seen R]; None: a reset
+        self.reset()
+
+    def reset(self) -> None:
+        if self.record is not None:
+            self.record.append(None)
+        self._closed = {"L": False, "R": False}
+        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "frames", "other_open"}
+
+    @property
+    def closure_start(self) -> float | None:
+        """When the eye closure in progress began (s), or None."""
+        return None if self._episode is None else self._episode["start"]
+
+    def update(self, t: float, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
+        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed and
+        read within ``wink_margin`` of each other, 'wink_<side>' once one eye has been closed ``wink_min_s``
+        while the other read open -- its eyeBlink at least ``wink_margin`` below the shut eye's -- on most of
+        the episode's frames. The other eye may pass ``close_at`` in a wink (a squint), as long as it stays
+        that much less shut. An eye in ``seen_open`` (the eye stage sees it open) does not close.
+
+        "Most", not "every": one frame of the open eye a hair over the test used to cancel a wink,
+        so a few hundredths of landmark noise decided whether a wink was reported at all."""
+        o = self.options
+        if self.record is not None:
+            self.record.append([t, blink_left, blink_right, seen_open["L"], seen_open["R"]])
+        for side, v in (("L", blink_left), ("R", blink_right)):
+            if self._closed[side] and v < o.open_at:
+                self._closed[side] = False
+            elif not self._closed[side] and v > o.close_at and not seen_open[side]:
+                self._closed[side] = True
+        events: list[str] = []
+        closed_l, closed_r = self._closed["L"], self._closed["R"]
+        if not (closed_l or closed_r):
+            self._episode = None
+            return events
+        if self._episode is None:
+            self._episode = {"start": t, "done": False, "frames": 0, "other_open": 0}
+        ep = self._episode
+        apart = blink_left - blink_right             # > 0: the left eye is the more shut
+        if closed_l and closed_r and abs(apart) < o.wink_margin:
+            if not ep["done"]:
+                events.append("blink")
+            ep["done"] = True
+            return events
+        if ep["done"]:
+            return events
+        left_shut = apart > 0 if closed_l and closed_r else closed_l
+        ep["frames"] += 1
+        ep["other_open"] += abs(apart) >= o.wink_margin
+        if t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
+            events.append("wink_left" if left_shut else "wink_right")
+            ep["done"] = True
+        return events
+
+
 class FeatureExtractor:
     """Stateful features for one face: neutral calibration and blink/wink state across frames."""
 
@@ -160,8 +222,7 @@ class FeatureExtractor:
         self._collect: list[np.ndarray] | None = None
         self._collect_target = 0
         self._since_refresh = 0
-        self._closed = {"L": False, "R": False}
-        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "frames", "other_open"}
+        self.eye_events = EyeEvents(self.options)
         self._t = 0.0
 
     # -- calibration --------------------------------------------------------------------------------
@@ -186,8 +247,7 @@ class FeatureExtractor:
 
     def reset(self) -> None:
         """The track was lost: forget the eye state (the neutral face is kept, it is the same user)."""
-        self._closed = {"L": False, "R": False}
-        self._episode = None
+        self.eye_events.reset()
 
     def forget(self) -> None:
         """A different user: also forget the history and the automatic neutral (not a calibrated one)."""
@@ -231,12 +291,13 @@ class FeatureExtractor:
         if eye_open is not None:     # (36-41 is the face's right eye)
             right, left = (float(p) >= self.options.open_probability for p in eye_open)   # NaN: False
             seen_open = {"L": left, "R": right}
-        return FeatureResult(values, self._eye_events(values["eyeBlinkLeft"], values["eyeBlinkRight"], seen_open))
+        return FeatureResult(values, self.eye_events.update(self._t, values["eyeBlinkLeft"], values["eyeBlinkRight"],
+                                                            seen_open))
 
     def _resting(self) -> bool:
         """No eye closure in progress (as of the previous frame), or one longer than ``closure_max_s``."""
-        ep = self._episode
-        return ep is None or self._t - ep["start"] >= self.options.closure_max_s
+        start = self.eye_events.closure_start
+        return start is None or self._t - start >= self.options.closure_max_s
 
     def _expression(self, m: dict[str, float], n: dict[str, float], points68: np.ndarray) -> dict[str, float]:
         o = self.options
@@ -261,42 +322,3 @@ class FeatureExtractor:
         inner = ((m["browInnerL"] - n["browInnerL"]) + (m["browInnerR"] - n["browInnerR"])) / 2.0
         out["browInnerUp"] = _clip01(inner / o.brow_up_range)
         return out
-
-    def _eye_events(self, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
-        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed and
-        read within ``wink_margin`` of each other, 'wink_<side>' once one eye has been closed ``wink_min_s``
-        while the other read open -- its eyeBlink at least ``wink_margin`` below the shut eye's -- on most of
-        the episode's frames. The other eye may pass ``close_at`` in a wink (a squint), as long as it stays
-        that much less shut. An eye in ``seen_open`` (the eye stage sees it open) does not close.
-
-        "Most", not "every": one frame of the open eye a hair over the test used to cancel a wink,
-        so a few hundredths of landmark noise decided whether a wink was reported at all."""
-        o = self.options
-        for side, v in (("L", blink_left), ("R", blink_right)):
-            if self._closed[side] and v < o.open_at:
-                self._closed[side] = False
-            elif not self._closed[side] and v > o.close_at and not seen_open[side]:
-                self._closed[side] = True
-        events: list[str] = []
-        closed_l, closed_r = self._closed["L"], self._closed["R"]
-        if not (closed_l or closed_r):
-            self._episode = None
-            return events
-        if self._episode is None:
-            self._episode = {"start": self._t, "done": False, "frames": 0, "other_open": 0}
-        ep = self._episode
-        apart = blink_left - blink_right             # > 0: the left eye is the more shut
-        if closed_l and closed_r and abs(apart) < o.wink_margin:
-            if not ep["done"]:
-                events.append("blink")
-            ep["done"] = True
-            return events
-        if ep["done"]:
-            return events
-        left_shut = apart > 0 if closed_l and closed_r else closed_l
-        ep["frames"] += 1
-        ep["other_open"] += abs(apart) >= o.wink_margin
-        if self._t - ep["start"] >= o.wink_min_s - 1e-9 and 2 * ep["other_open"] > ep["frames"]:
-            events.append("wink_left" if left_shut else "wink_right")
-            ep["done"] = True
-        return events

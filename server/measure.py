@@ -10,6 +10,7 @@
     python -m facemocap.server.measure events --moves     # ... and each clip moved by a pixel or two (test-retest)
     python -m facemocap.server.measure events --synthetic-seeds 10   # ... and ten synthetic faces, not one
     python -m facemocap.server.measure events --synthetic-only --closure-lead 0.2 --feature wink_min_s=0.3
+    python -m facemocap.server.measure events --synthetic-only --readings R.jsonl; ... replay R.jsonl --feature ...
     python -m facemocap.server.measure synthetic          # end to end against the synthetic ground truth
 """
 
@@ -403,11 +404,13 @@ def match_events(episodes, found, slack: int = 3) -> int:
 def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) -> dict:
     """Landmark error (px and NME), pose error (deg) and blink/wink detection against the truth.
     ``truth_points``: feed the true landmarks to filter/pose/features instead of the model's (the floor
-    of everything after the landmarks)."""
+    of everything after the landmarks). ``readings`` in the report: what the event logic was given, frame by frame
+    (``EyeEvents.record``), for ``replay``."""
     import cv2
     from facemocap.server.pose import euler_from_rotation, rotation_error_deg, rotation_from_euler
     nme, px, rot_err, ypr_err, faces = [], [], [], [], 0
     events_true, events_found = [], []
+    readings = pipeline.features.eye_events.record = []
     for i in range(frames):
         image, truth = face.frame(i)
         gt = np.asarray(truth["landmarks"], np.float64)
@@ -453,7 +456,25 @@ def synthetic_report(pipeline, face, frames: int, truth_points: bool = False) ->
         "true_eye_episodes": len(episodes), "detected_events": len(events_found), "matched": matched,
         "false_events": len(events_found) - matched,
         "episodes": [f"{n}@{a}-{b}" for n, a, b in episodes], "events": [f"{e}@{i}" for e, i in events_found],
+        "episode_frames": episodes, "fps": face.fps, "readings": readings,
     }
+
+
+def replay_events(readings: list, fps: float, options) -> list[tuple[str, int]]:
+    """The events ``EyeEvents`` with ``options`` reports on recorded readings (``synthetic_report``'s), as
+    ``(name, frame)``: the event logic judged again without running the models. Exact for the options that only
+    decide events (``wink_min_s``, ``wink_margin``); ``close_at`` and ``open_at`` also decide which frames feed the
+    automatic neutral, so a replay with other values of those is an approximation."""
+    from facemocap.server.features import EyeEvents
+    events = EyeEvents(options)
+    found = []
+    for r in readings:
+        if r is None:
+            events.reset()
+        else:
+            t, left, right, seen_l, seen_r = r
+            found += [(e, int(round(t * fps))) for e in events.update(t, left, right, {"L": seen_l, "R": seen_r})]
+    return found
 
 
 def _process_points(pipeline, points: np.ndarray, size, t_ns: int):
@@ -473,7 +494,7 @@ def cmd_synthetic(args) -> None:
         pipeline = _pipeline(args, filter=name)
         report = synthetic_report(pipeline, face, frames, truth_points=args.truth_points)
         print(json.dumps({"filter": name, "seed": args.seed, "points": "truth" if args.truth_points else "model",
-                          **report}))
+                          **{k: v for k, v in report.items() if k not in ("readings", "episode_frames")}}))
 
 
 # --- blink and wink events on real clips -----------------------------------------------------------
@@ -556,18 +577,41 @@ def cmd_events(args) -> None:
         if args.moves:
             print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
     totals = np.zeros(3, int)
+    kept = open(args.readings, "w") if args.readings else None
     for seed in range(args.synthetic_seeds):
         face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint,
                              closure_lead=args.closure_lead)
         report = synthetic_report(_pipeline(args), face, face.frames)
         totals += [report["true_eye_episodes"], report["matched"], report["false_events"]]
+        if kept is not None:
+            kept.write(json.dumps({"seed": seed, **{k: report[k] for k in ("fps", "episode_frames", "readings")}}) + "\n")
         print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}),
                           **({"wink_squint": args.wink_squint} if args.wink_squint else {}),
                           **({"closure_lead": args.closure_lead} if args.closure_lead is not None else {}), **{k: report[k] for k in (
             "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
+    if kept is not None:
+        kept.close()
     if args.synthetic_seeds > 1:
         print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
                           **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
+
+
+def cmd_replay(args) -> None:
+    """The synthetic faces' recorded eye readings (``events --readings``) through the event logic with ``--feature``
+    values: each face's matched / false events, then the totals. Seconds, where measuring again takes minutes."""
+    from facemocap.server.features import FeatureOptions
+    options = replace(FeatureOptions(), **dict(args.feature))
+    totals = np.zeros(3, int)
+    with open(args.readings) as f:
+        for line in f:
+            face = json.loads(line)
+            episodes = [tuple(e) for e in face["episode_frames"]]
+            found = replay_events(face["readings"], face["fps"], options)
+            matched = match_events(episodes, found)
+            totals += [len(episodes), matched, len(found) - matched]
+            print(json.dumps({"seed": face["seed"], "true_eye_episodes": len(episodes), "matched": matched,
+                              "false_events": len(found) - matched, "events": [f"{e}@{i}" for e, i in found]}))
+    print(json.dumps({"faces": "all", **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
 
 
 # --- entry -----------------------------------------------------------------------------------------
@@ -613,7 +657,13 @@ def main(argv: list[str] | None = None) -> int:
                         "before the other (default: none)")
     p.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
                    help="a FeatureOptions value for this measurement (e.g. wink_min_s=0.3); repeatable")
+    p.add_argument("--readings", metavar="PATH", help="keep the synthetic faces' eye readings here, for replay")
     p.set_defaults(func=cmd_events)
+    p = sub.add_parser("replay")
+    p.add_argument("readings", help="a file from events --readings")
+    p.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
+                   help="a FeatureOptions value for the replay (e.g. wink_min_s=0.3); repeatable")
+    p.set_defaults(func=cmd_replay)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--loops", type=int, default=1)

@@ -130,3 +130,18 @@ def test_events_pass_the_long_closure_and_feature_options_on(monkeypatch, capsys
         with pytest.raises(SystemExit):
             measure.main(["events", "--synthetic-only", "--feature", bad])
     assert "wink_min_s" in capsys.readouterr().err
+
+
+def test_replay_scores_recorded_readings_against_their_episodes(tmp_path, capsys):
+    from facemocap.server import measure
+    # eyeBlink per frame at 30 fps: open, then the left eye shut 6 frames (0.2 s) with the right open
+    readings = [[i / 30, 1.0 if 10 <= i < 16 else 0.0, 0.0, False, False] for i in range(30)]
+    face = {"seed": 0, "fps": 30, "episode_frames": [["wink_left", 10, 15]], "readings": readings}
+    path = tmp_path / "r.jsonl"
+    path.write_text(json.dumps(face) + "\n")
+    measure.main(["replay", str(path)])
+    measure.main(["replay", str(path), "--feature", "wink_min_s=0.3"])
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert rows[0]["events"] == ["wink_left@14"] and rows[1] == {"faces": "all", "true_eye_episodes": 1, "matched": 1,
+                                                                 "false_events": 0}
+    assert rows[2]["events"] == [] and rows[3]["matched"] == 0           # held 0.2 s: under a 0.3 s wink

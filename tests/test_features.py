@@ -227,3 +227,23 @@ def test_calibrate_fixes_the_neutral_to_the_users_face():
     assert fx.update(face(), 9.0).values["browDownLeft"] > 0.5
     fx.automatic()
     assert fx.calibration == "automatic"
+
+
+def test_recorded_eye_readings_replay_to_the_same_events_and_other_options_change_them():
+    # measure replay: the event logic judged again on what it was given, without running the models.
+    from facemocap.server.features import FeatureOptions
+    from facemocap.server.measure import replay_events
+    fx = FeatureExtractor()
+    fx.eye_events.record = []
+    seq = ([(1, 1)] * 40 + [(0.0, 0.0)] * 3 + [(1, 1)] * 10 + [(0.0, 1.0)] * 7 + [(1, 1)] * 10
+           + [(0.0, 1.0)] * 5 + [(0.0, 0.0)] * 6 + [(1, 1)] * 10)          # a blink, a wink, a closure one eye leading
+    live = []
+    for i, (l, r) in enumerate(seq):
+        if i == 45:
+            fx.reset()                                                    # a lost track is replayed as one
+        live += [(e, i) for e in fx.update(face(eye_l=l, eye_r=r), i / 30).events]
+    assert [e for e, _ in live] == ["blink", "wink_left", "wink_left"]
+    assert None in fx.eye_events.record and len(fx.eye_events.record) == len(seq) + 1
+    assert replay_events(fx.eye_events.record, 30, fx.options) == live
+    later = replay_events(fx.eye_events.record, 30, FeatureOptions(wink_min_s=0.3))
+    assert [e for e, _ in later] == ["blink", "blink"]        # 7 frames shut is no 0.3 s wink; the lead is a blink
