@@ -7,6 +7,7 @@ fitting, not that the model is good (docs/model.md has those numbers).
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -481,3 +482,19 @@ def test_an_eye_stage_that_sees_no_eye_leaves_the_face_models_points():
     left, right = lm.EYE_POINTS["left"], lm.EYE_POINTS["right"]
     assert not np.array_equal(both[left], points[left]) and not np.array_equal(both[right], points[right])
     assert np.array_equal(one[left], both[left]) and np.array_equal(one[right], points[right])
+
+
+def test_a_kept_candidate_ships_stamped_with_the_package_version_and_otherwise_unchanged(tmp_path):
+    import onnxruntime as ort
+    from facemocap import __version__
+    candidate = Path(__file__).resolve().parents[1] / "candidates" / "eyes-EK23.onnx"
+    out = export_onnx.ship(candidate, tmp_path / "eyes.onnx")
+    before = {p.key: p.value for p in onnx.load(str(candidate)).metadata_props}
+    after = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert after == {**before, "facemocap.version": __version__}
+    x = np.random.default_rng(0).normal(size=(2, 1, 32, 32)).astype(np.float32)
+    run = lambda path: ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": x})
+    assert all(np.array_equal(a, b) for a, b in zip(run(candidate), run(out)))
+    card = json.loads(out.with_suffix(".json").read_text())
+    assert card["version"] == __version__ and card["shipped_from"] == "eyes-EK23.onnx"
+    assert card["training"] == json.loads(candidate.with_suffix(".json").read_text())["training"]

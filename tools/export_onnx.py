@@ -6,6 +6,7 @@ Writes the model (input ``image`` (N, 1, S, S); outputs ``landmarks`` (N, 68, 2)
 beside the model.
 
     python -m facemocap.tools.export_onnx runs/lm-v1/ckpt.pt [--out facemocap/models/landmarks.onnx]
+    python -m facemocap.tools.export_onnx --ship candidates/FK2.onnx     # a kept candidate, stamped and packaged
 
 An eye-task checkpoint (``render_dataset --task eyes``) exports the same way to ``eyes.onnx``:
 ``landmarks`` (N, 6, 2) in the left eye's layout, ``facemocap.landmark_order`` = ``eye6``.
@@ -117,6 +118,28 @@ def export(ckpt: Path, out: Path | None = None, check_images: np.ndarray | None 
     return card
 
 
+def ship(candidate: Path, out: Path | None = None) -> Path:
+    """Copy an exported candidate (``candidates/``) into the package, stamped with the package's version: the one
+    metadata value that changes (a candidate carries the version it was exported under); weights, graph and every
+    other value are the file that was measured. Its json card goes beside it with the version changed too.
+    Checkpoints stay out of git, so a candidate kept for later is often only its .onnx."""
+    model = onnx.load(str(candidate))
+    meta = {p.key: p.value for p in model.metadata_props}
+    task = "eyes" if meta.get("facemocap.landmark_order") == ORDER["eyes"] else "face"
+    out = out or DEFAULT_OUT[task]
+    for p in model.metadata_props:
+        if p.key == "facemocap.version":
+            p.value = VERSION
+    onnx.checker.check_model(model)
+    onnx.save(model, str(out))
+    card_path = candidate.with_suffix(".json")
+    if card_path.exists():
+        card = json.loads(card_path.read_text())
+        card.update(version=VERSION, shipped_from=candidate.name)
+        out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+    return out
+
+
 # Convolutions of a LandmarkNet without extra blocks: stem and 8 separable blocks (2 each), then the head's:
 # fc, the squeeze; local, the lateral, the fuse block (2) and the output (the one without a BatchNorm).
 BASE_CONVS = {"fc": 18, "local": 21}
@@ -186,9 +209,15 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("checkpoint", type=Path)
+    ap.add_argument("checkpoint", type=Path, nargs="?")
     ap.add_argument("--out", type=Path, help="default: facemocap/models/landmarks.onnx (eyes: eyes.onnx)")
+    ap.add_argument("--ship", type=Path, metavar="ONNX", help="package this exported candidate instead (ship())")
     args = ap.parse_args(argv)
+    if (args.checkpoint is None) == (args.ship is None):
+        ap.error("give a checkpoint to export, or --ship ONNX")
+    if args.ship:
+        print(f"wrote {ship(args.ship, args.out)} (version {VERSION})", file=sys.stderr)
+        return 0
     card = export(args.checkpoint, args.out)
     print(json.dumps({k: card[k] for k in ("params", "bytes", "onnx_vs_torch_max_abs")}), file=sys.stderr)
     print(f"wrote {args.out or DEFAULT_OUT[card['task']]}", file=sys.stderr)
