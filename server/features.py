@@ -119,7 +119,11 @@ class FeatureOptions:
     # its lids read: a smile's or a squeeze's slit keeps the iris in view, and the lid points alone read
     # it as shut (session 29, docs/model.md). Only for an eye stage that says so (LandmarkResult.eye_open).
     open_probability: float = 0.5
-    wink_min_s: float = 0.12             # one eye closed this long with the other open is a wink
+    # One eye closed this long with the other open is a wink. A blink covers the eye at most 0.3 s (Stern, Walrath &
+    # Goldstein 1984), so a closure one eye leads by 0.2 s, as d3's at 210, is not taken for a wink: on ten synthetic
+    # faces with such closures, 0.12 s read every one as a wink (49 / 11 matched / false of 60), 0.3 s none (FK2 + EK23
+    # 60 / 0); on the clips over ten takes FK2 + EK23 15.5 / 0.0 a take (docs/model.md, session 36). Was 0.12 s.
+    wink_min_s: float = 0.3
     # "The other open", relative: its eyeBlink at least this far below the shut eye's. A real wink narrows the other
     # eye (d3's first: eyeBlink 0.33-0.48, around open_at); with the absolute test, open_at, it was called a blink or
     # nothing. Chosen on squinting synthetic winks (measure events --wink-squint, ten faces, squint 0 / 0.3 / 0.5:

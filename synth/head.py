@@ -101,9 +101,13 @@ _NOSE_SIGMA = np.array([[0.07, 0.062, 0.068, 0.085, 0.09], [0.14, 0.124, 0.136, 
 FULL_JOWL, FULL_SAG, FULL_TUCK = 0.10, 0.12, 0.35   # TUCK: the sagging underside meets the neck further back
 _JOWL_FROM, _SAG_FROM = 0.3, _lower(1.3)
 
-# Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16). The jaw's ends sit
-# at eye level as in the template (0.01 U below the eye line; 0.04 U before session 7).
-_JAW_Y = np.array([_lower(y) for y in (-0.005, 0.246, 0.47, 0.689, 0.894, 1.074, 1.227, 1.352, 1.385)])
+# Heights (y) of the 17 jaw points on the mean face (0..8, mirrored for 9..16). The jaw's ends sat at
+# eye level as in the template (0.01 U below the eye line; 0.04 U before session 7). Since session 31 the
+# upper four sit 0.035, 0.035, 0.024 and 0.008 U higher: with our mean head fitted to a face's eyes and
+# nose, AFW's validation labels put them that much higher than the renders' labels did, and the face
+# model read real jaw ends where the renders had them (FJ, trained on renders with these heights: the
+# jaw ends' offset on AFW 4.7 -> 1.5 %, docs/model.md, session 31).
+_JAW_Y = np.array([_lower(y) for y in (-0.040, 0.211, 0.446, 0.681, 0.894, 1.074, 1.227, 1.352, 1.385)])
 
 HINGE = np.array([0.0, 0.15, 0.10])          # jaw rotation axis (parallel to x), near the ear canal
 JAW_MAX_ANGLE = np.radians(27.0)

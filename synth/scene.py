@@ -180,11 +180,20 @@ def _outline_arc(q: np.ndarray) -> np.ndarray:
     jaw's underside), and their summed length grows with the sections traced: measured along the trace
     itself, 32 vs 128 sections per interval moved a tenth of the faces' points by over 3.6 % of U
     (session 21). Measured along the trace's convex hull -- the rubber band the eye follows round a
-    jaw -- the distance converges (0.5 % at 32 sections); a sample inside the hull takes the distance
-    of its place between the hull corners either side of it, so a frontal view's knots stay put."""
+    jaw -- the distance converges (0.5 % at 32 sections). A sample inside the hull takes the distance
+    of its projection onto the hull's edge between the corners either side of it (never decreasing
+    along the trace), so a frontal view's knots stay put. Until session 31 it took a distance
+    interpolated by its index between those corners, which put a label that falls where the silhouette
+    jumps between folds anywhere across the jump, by the trace's resolution: over 100 held-out faces
+    (seed 8000009), four times the sections moved the worst jaw point by 1.2 % of the eye-corner distance
+    on average and by 40 % at worst; with the projection 0.3 % and 9 %."""
     corners = np.union1d(cv2.convexHull(q.astype(np.float32), returnPoints=False).ravel(), [0, len(q) - 1])
-    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q[corners], axis=0), axis=1))])
-    return np.interp(np.arange(len(q)), corners, arc)
+    edge = np.diff(q[corners], axis=0)
+    length = np.linalg.norm(edge, axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(length)])
+    k = np.clip(np.searchsorted(corners, np.arange(len(q)), side="right") - 1, 0, len(edge) - 1)   # its edge
+    along = np.sum((q - q[corners[k]]) * edge[k], axis=1) / np.maximum(length[k], 1e-12)
+    return np.maximum.accumulate(arc[k] + np.clip(along, 0.0, length[k]))
 
 
 def jaw_on_contour(head: HeadShape, e: Expression, cam_pos: np.ndarray) -> np.ndarray:

@@ -139,7 +139,7 @@ def test_replay_scores_recorded_readings_against_their_episodes(tmp_path, capsys
     face = {"seed": 0, "fps": 30, "episode_frames": [["wink_left", 10, 15]], "readings": readings}
     path = tmp_path / "r.jsonl"
     path.write_text(json.dumps(face) + "\n")
-    measure.main(["replay", str(path)])
+    measure.main(["replay", str(path), "--feature", "wink_min_s=0.12"])
     measure.main(["replay", str(path), "--feature", "wink_min_s=0.3"])
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert rows[0]["events"] == ["wink_left@14"] and rows[1] == {"faces": "all", "true_eye_episodes": 1, "matched": 1,

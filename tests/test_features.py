@@ -124,16 +124,28 @@ def test_blink_is_one_event_even_when_eyes_close_a_frame_apart():
 def test_wink_needs_the_other_eye_open_and_a_minimum_duration():
     fx = FeatureExtractor()
     warm(fx)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3) == ["wink_left"]
-    assert run_eyes(fx, [(1, 1)] + [(1.0, 0.0)] * 6 + [(1, 1)] * 3, t0=3) == ["wink_right"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3) == ["wink_left"]           # 0.4 s
+    assert run_eyes(fx, [(1, 1)] + [(1.0, 0.0)] * 12 + [(1, 1)] * 3, t0=3) == ["wink_right"]
     assert run_eyes(fx, [(1, 1), (0.0, 1.0), (1, 1), (1, 1)], t0=4) == []     # a twitch, not a wink
+    # Session 36: under wink_min_s (0.3 s) one eye shut alone is no wink; a blink covers an eye that long at most
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3, t0=5) == []
+
+
+def test_a_long_closure_that_one_eye_leads_by_a_fifth_of_a_second_is_a_blink():
+    """d3's closure at 210: one eye read shut 0.2 s before the other, then both shut for seconds. With a wink decided
+    0.12 s into a closure it was a wink on every take; the synthetic faces' closures like it (``closure_lead``) chose
+    0.3 s (docs/model.md, session 36)."""
+    fx = FeatureExtractor()
+    warm(fx)
+    lead = [(0.0, 0.75)] * 6                                                  # the other eye drooping, not shut
+    assert run_eyes(fx, [(1, 1)] + lead + [(0.0, 0.0)] * 45 + [(1, 1)] * 3) == ["blink"]
 
 
 def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
     fx = FeatureExtractor()
     warm(fx)
     # openness 0.7 is eyeBlink 0.43: above open_at, below close_at (a reading, not a closure)
-    seq = [(1, 1)] + [(0.0, 1.0)] * 2 + [(0.0, 0.7)] + [(0.0, 1.0)] * 3 + [(1, 1)] * 3
+    seq = [(1, 1)] + [(0.0, 1.0)] * 4 + [(0.0, 0.7)] + [(0.0, 1.0)] * 7 + [(1, 1)] * 3
     assert run_eyes(fx, seq) == ["wink_left"]
 
 
@@ -143,12 +155,12 @@ def test_a_wink_is_one_eye_much_more_shut_than_the_other_even_when_the_other_squ
     squinting synthetic winks were lost or called blinks (docs/model.md)."""
     fx = FeatureExtractor()
     warm(fx)
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 6 + [(1, 1)] * 3) == ["wink_left"]         # eyeBlink 1.0 and 0.43
-    assert run_eyes(fx, [(1, 1)] + [(0.5, 0.0)] * 6 + [(1, 1)] * 3, t0=3) == ["wink_right"]   # the other 0.71, past close_at
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.7)] * 12 + [(1, 1)] * 3) == ["wink_left"]         # eyeBlink 1.0 and 0.43
+    assert run_eyes(fx, [(1, 1)] + [(0.5, 0.0)] * 12 + [(1, 1)] * 3, t0=3) == ["wink_right"]  # the other 0.71, past close_at
     # both eyes shut within the margin of each other: a blink, however long
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.05)] * 6 + [(1, 1)] * 3, t0=4) == ["blink"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.05)] * 12 + [(1, 1)] * 3, t0=4) == ["blink"]
     # ... and an other eye that reads clearly less shut on only half the frames makes no wink
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.0), (0.0, 1.0)] * 3 + [(1, 1)] * 3, t0=5) == ["blink"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.0), (0.0, 1.0)] * 6 + [(1, 1)] * 3, t0=5) == ["blink"]
 
 
 def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids():
@@ -158,15 +170,15 @@ def test_an_eye_the_eye_stage_sees_open_does_not_close_however_narrow_its_lids()
         return sum((fx.update(face(eye_l=l, eye_r=r), t0 + i / 30, p).events
                     for i, ((l, r), p) in enumerate(zip(seq, eye_open))), [])
     # a smile's slit in the face's right eye (points 36-41: eye_open's first) while the left stays open
-    slit = [(1, 1)] + [(1.0, 0.15)] * 8 + [(1, 1)] * 3
-    assert run(slit, [None] * 12, 2.0) == ["wink_right"]                      # the lids alone: a wink
-    assert run(slit, [(0.9, 0.95)] * 12, 2.0) == []                           # seen open: none
-    assert run(slit, [(float("nan"), 0.95)] * 12, 2.0) == ["wink_right"]      # not read: the lids decide
+    slit = [(1, 1)] + [(1.0, 0.15)] * 12 + [(1, 1)] * 3
+    assert run(slit, [None] * 16, 2.0) == ["wink_right"]                      # the lids alone: a wink
+    assert run(slit, [(0.9, 0.95)] * 16, 2.0) == []                           # seen open: none
+    assert run(slit, [(float("nan"), 0.95)] * 16, 2.0) == ["wink_right"]      # not read: the lids decide
     # a real closure that the eye stage sees shut is still a blink, and a wink still a wink
     shut = [(1, 1)] + [(0.0, 0.0)] * 4 + [(1, 1)] * 3
     assert run(shut, [(0.9, 0.9)] + [(0.1, 0.2)] * 4 + [(0.9, 0.9)] * 3, 2.0) == ["blink"]
-    wink = [(1, 1)] + [(0.0, 1.0)] * 6 + [(1, 1)] * 3
-    assert run(wink, [(0.9, 0.9)] + [(0.9, 0.1)] * 6 + [(0.9, 0.9)] * 3, 2.0) == ["wink_left"]
+    wink = [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3
+    assert run(wink, [(0.9, 0.9)] + [(0.9, 0.1)] * 12 + [(0.9, 0.9)] * 3, 2.0) == ["wink_left"]
 
 
 def test_hysteresis_ignores_flicker_around_one_threshold():
@@ -233,7 +245,7 @@ def test_recorded_eye_readings_replay_to_the_same_events_and_other_options_chang
     # measure replay: the event logic judged again on what it was given, without running the models.
     from facemocap.server.features import FeatureOptions
     from facemocap.server.measure import replay_events
-    fx = FeatureExtractor()
+    fx = FeatureExtractor(FeatureOptions(wink_min_s=0.12))    # session 35's hold, so that the two replays differ
     fx.eye_events.record = []
     seq = ([(1, 1)] * 40 + [(0.0, 0.0)] * 3 + [(1, 1)] * 10 + [(0.0, 1.0)] * 7 + [(1, 1)] * 10
            + [(0.0, 1.0)] * 5 + [(0.0, 0.0)] * 6 + [(1, 1)] * 10)          # a blink, a wink, a closure one eye leading

@@ -268,7 +268,9 @@ def test_jaw_outline_matches_the_real_mean_face():
     """Seen frontally through the perspective camera, the sampled population's jaw is as wide as real
     faces' (the mean 68-point face of LFW photos: OpenFace's alignment template, in the eye-corner
     frame): before session 7 perspective made it 7-16 % narrower, and the model spread the eyes and
-    lowered the jaw of real faces, wider for their eyes (docs/renderer.md)."""
+    lowered the jaw of real faces, wider for their eyes (docs/renderer.md). Since session 31 the jaw's ends
+    sit 0.035 U above the template's: given the eyes and nose, AFW's labels put them there (synth/head.py,
+    _JAW_Y; docs/model.md, session 31)."""
     rng = np.random.default_rng(2)
     half_width, ends = [], []
     for _ in range(300):
@@ -279,7 +281,7 @@ def test_jaw_outline_matches_the_real_mean_face():
         ends.append((q[0, 1] + q[16, 1]) / 2)
     template = np.array([0.841, 0.815, 0.684, 0.389])   # jaw points 0, 2, 4, 6 (and mirrors)
     assert np.median(half_width, axis=0) == pytest.approx(template, rel=0.03)
-    assert abs(np.median(ends) - 0.009) < 0.02          # the jaw's ends at eye level
+    assert abs(np.median(ends) - (0.009 - 0.035)) < 0.01   # the jaw's ends just above eye level
 
 
 def test_the_chin_sits_in_front_of_the_eye_corners_and_turns_with_the_nose():

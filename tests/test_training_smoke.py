@@ -487,7 +487,7 @@ def test_an_eye_stage_that_sees_no_eye_leaves_the_face_models_points():
 def test_a_kept_candidate_ships_stamped_with_the_package_version_and_otherwise_unchanged(tmp_path):
     import onnxruntime as ort
     from facemocap import __version__
-    candidate = Path(__file__).resolve().parents[1] / "candidates" / "eyes-EK23.onnx"
+    candidate = Path(__file__).resolve().parents[1] / "candidates" / "eyes-EK4.onnx"
     out = export_onnx.ship(candidate, tmp_path / "eyes.onnx")
     before = {p.key: p.value for p in onnx.load(str(candidate)).metadata_props}
     after = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
@@ -496,5 +496,5 @@ def test_a_kept_candidate_ships_stamped_with_the_package_version_and_otherwise_u
     run = lambda path: ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, {"image": x})
     assert all(np.array_equal(a, b) for a, b in zip(run(candidate), run(out)))
     card = json.loads(out.with_suffix(".json").read_text())
-    assert card["version"] == __version__ and card["shipped_from"] == "eyes-EK23.onnx"
+    assert card["version"] == __version__ and card["shipped_from"] == "eyes-EK4.onnx"
     assert card["training"] == json.loads(candidate.with_suffix(".json").read_text())["training"]

@@ -6,7 +6,7 @@ Writes the model (input ``image`` (N, 1, S, S); outputs ``landmarks`` (N, 68, 2)
 beside the model.
 
     python -m facemocap.tools.export_onnx runs/lm-v1/ckpt.pt [--out facemocap/models/landmarks.onnx]
-    python -m facemocap.tools.export_onnx --ship candidates/FK2.onnx     # a kept candidate, stamped and packaged
+    python -m facemocap.tools.export_onnx --ship candidates/NAME.onnx    # a kept candidate, stamped and packaged
 
 An eye-task checkpoint (``render_dataset --task eyes``) exports the same way to ``eyes.onnx``:
 ``landmarks`` (N, 6, 2) in the left eye's layout, ``facemocap.landmark_order`` = ``eye6``.

@@ -1,7 +1,7 @@
 """Measure a face model + eye stage pair the way the model card's ship rules read it (docs/model.md).
 
-    python -m facemocap.tools.judge --model candidates/FK2.onnx --eye-model candidates/eyes-EK23.onnx \\
-        --renders data/synth-eval-s32 --out runs/judge-FK2-EK23
+    python -m facemocap.tools.judge --model candidates/FK.onnx --eye-model candidates/eyes-EK4.onnx \\
+        --renders data/synth-eval-s32 --out runs/judge-FK-EK4
 
 Each measurement is the product's own command, run once per pair and kept as OUT/<name>.json, so a killed
 run resumes where it stopped (delete a file to measure it again):
