@@ -207,6 +207,14 @@ class EyeModel:
         return out, eye_open
 
 
+def eye_model_choice(eye_model: str | None) -> Path | bool:
+    """A command line's ``--eye-model`` as ``LandmarkModel.load``'s ``eyes``: unset = the packaged eye model if
+    present, "none" = the face model's own eye points, else the path."""
+    if eye_model is None:
+        return True
+    return False if eye_model == "none" else Path(eye_model)
+
+
 class LandmarkModel:
     """One loaded model. ``predict`` is not thread-safe per instance (one capture loop owns it)."""
 

@@ -35,11 +35,11 @@ def _pipeline(args, **options):
     """The live pipeline a measurement runs: one thread, ``--model`` and ``--eye-model`` (default: the packaged ones),
     and the FeatureOptions values given by ``--feature``."""
     from facemocap.server.features import FeatureOptions
-    from facemocap.server.landmarks import LandmarkModel
+    from facemocap.server.landmarks import LandmarkModel, eye_model_choice
     from facemocap.server.pipeline import Pipeline, PipelineOptions
     model = None
     if args.eye_model:
-        model = LandmarkModel.load(args.model, eyes=False if args.eye_model == "none" else Path(args.eye_model))
+        model = LandmarkModel.load(args.model, eyes=eye_model_choice(args.eye_model))
     features = getattr(args, "feature", None)
     if features:
         options["features"] = replace(FeatureOptions(), **dict(features))

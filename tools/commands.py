@@ -7,15 +7,8 @@ import sys
 from pathlib import Path
 
 
-def eye_model_choice(eye_model: str | None) -> Path | bool:
-    """--eye-model: unset = the packaged eye model if present, "none" = the face model's own eye points."""
-    if eye_model is None:
-        return True
-    return False if eye_model == "none" else Path(eye_model)
-
-
 def _eval(args) -> int:
-    from facemocap.server.landmarks import ModelUnavailable
+    from facemocap.server.landmarks import ModelUnavailable, eye_model_choice
     from facemocap.tools.evaluate import evaluate_set, format_score, plot_ced
 
     try:
@@ -41,7 +34,7 @@ def _eval(args) -> int:
 
 
 def _eval_video(args) -> int:
-    from facemocap.server.landmarks import ModelUnavailable
+    from facemocap.server.landmarks import ModelUnavailable, eye_model_choice
     from facemocap.tools.evaluate import compare_video
 
     try:

@@ -32,7 +32,7 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from facemocap.tools.commands import eye_model_choice
+from facemocap.server.landmarks import eye_model_choice
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 AFW = SHARED / "faces-afw"
