@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
@@ -46,17 +47,18 @@ def _pipeline(args, **options):
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
 
 
-def _feature_option(text: str) -> tuple[str, float]:
-    """``NAME=VALUE`` for ``--feature``: NAME a numeric FeatureOptions field."""
+def _feature_option(text: str) -> tuple[str, float | int]:
+    """``NAME=VALUE`` for ``--feature``: NAME a numeric FeatureOptions field, VALUE of its type (int or float)."""
     from facemocap.server.features import FeatureOptions
     name, sep, value = text.partition("=")
-    numeric = {f.name for f in fields(FeatureOptions) if isinstance(getattr(FeatureOptions, f.name, None), (int, float))}
+    numeric = {f.name: type(f.default) for f in fields(FeatureOptions) if type(f.default) in (int, float)}
     if not sep or name not in numeric:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(sorted(numeric))}; got {text!r}")
     try:
-        return name, float(value)
+        return name, numeric[name](value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{name}'s value must be a number, got {value!r}") from None
+        raise argparse.ArgumentTypeError(f"{name}'s value must be a{'n integer' if numeric[name] is int else ' number'}, "
+                                         f"got {value!r}") from None
 
 
 # --- filters ---------------------------------------------------------------------------------------
@@ -562,7 +564,6 @@ def cmd_events(args) -> None:
     ``--synthetic-seeds N``: the synthetic source as N faces (seeds 0..N-1: identity, look, background), and
     their totals; its second wink comes with the head turned about 30 degrees, where eye stages read open eyes
     narrow (docs/model.md, session 34: the shipped pair 49 of 50 over ten seeds, one false)."""
-    from facemocap.synth import SyntheticFace
     if args.synthetic_seeds < 1:
         raise SystemExit(f"--synthetic-seeds must be 1 or more, not {args.synthetic_seeds}")
     for name, episodes in ({} if args.synthetic_only else CLIP_EVENTS).items():
@@ -577,7 +578,16 @@ def cmd_events(args) -> None:
         if args.moves:
             print(json.dumps({"clip": name, "retest": retest_summary(episodes, reports)}), flush=True)
     totals = np.zeros(3, int)
-    kept = open(args.readings, "w") if args.readings else None
+    with open(args.readings, "w") if args.readings else contextlib.nullcontext() as kept:
+        _synthetic_events(args, totals, kept)
+    if args.synthetic_seeds > 1:
+        print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
+                          **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
+
+
+def _synthetic_events(args, totals: np.ndarray, kept) -> None:
+    """``cmd_events``' synthetic faces: a line each, their counts added to ``totals``, their readings to ``kept``."""
+    from facemocap.synth import SyntheticFace
     for seed in range(args.synthetic_seeds):
         face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint,
                              closure_lead=args.closure_lead)
@@ -589,11 +599,6 @@ def cmd_events(args) -> None:
                           **({"wink_squint": args.wink_squint} if args.wink_squint else {}),
                           **({"closure_lead": args.closure_lead} if args.closure_lead is not None else {}), **{k: report[k] for k in (
             "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
-    if kept is not None:
-        kept.close()
-    if args.synthetic_seeds > 1:
-        print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
-                          **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
 
 
 def cmd_replay(args) -> None:

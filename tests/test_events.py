@@ -126,7 +126,9 @@ def test_events_pass_the_long_closure_and_feature_options_on(monkeypatch, capsys
     assert made[0]["closure_lead"] == 0.2 and row["closure_lead"] == 0.2
     features = pipelines[0].options.features
     assert (features.wink_min_s, features.wink_margin, features.close_at) == (0.3, 0.2, 0.6)   # the rest: defaults
-    for bad in ("wink_min=0.3", "wink_min_s", "wink_min_s=soon"):
+    from facemocap.server.measure import _feature_option
+    assert _feature_option("history=120") == ("history", 120) and type(_feature_option("history=120")[1]) is int
+    for bad in ("wink_min=0.3", "wink_min_s", "wink_min_s=soon", "history=1.5"):
         with pytest.raises(SystemExit):
             measure.main(["events", "--synthetic-only", "--feature", bad])
     assert "wink_min_s" in capsys.readouterr().err
