@@ -1,10 +1,11 @@
 """SyntheticFace: the daemon's built-in animated face, with exact ground truth for every frame.
 
 A seamless loop (default 6 s) of head motion, blinks, winks, talking, a wide-open mouth, a smile
-and raised brows (optionally followed by a long closure of both eyes, one leading: ``closure_lead``). Each frame's face is rendered once (into a window around the face, at half
-resolution, then upscaled), kept in memory, and composited over a fixed background, so after the
-first pass through the loop a frame costs about a millisecond (`prerender()` does the first pass up
-front). Frame i and frame i + loop length are identical.
+and raised brows, optionally followed by a long closure of both eyes, one eye leading (``closure_lead``).
+Each frame's face is rendered once (into a window around the face, at half resolution, then
+upscaled), kept in memory, and composited over a fixed background, so after the first pass through
+the loop a frame costs about a millisecond (`prerender()` does the first pass up front). Frame i and
+frame i + loop length are identical.
 """
 
 from __future__ import annotations
