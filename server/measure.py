@@ -21,7 +21,7 @@ import contextlib
 import json
 import sys
 import time
-from dataclasses import fields, replace
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +43,7 @@ def _pipeline(args, **options):
         model = LandmarkModel.load(args.model, eyes=eye_model_choice(args.eye_model))
     features = getattr(args, "feature", None)
     if features:
-        options["features"] = replace(FeatureOptions(), **dict(features))
+        options["features"] = FeatureOptions(**dict(features))
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
 
 
@@ -59,6 +59,11 @@ def _feature_option(text: str) -> tuple[str, float | int]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{name}'s value must be a{'n integer' if numeric[name] is int else ' number'}, "
                                          f"got {value!r}") from None
+
+
+def _add_feature_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
+                        help="a FeatureOptions value to measure with (e.g. wink_min_s=0.3); repeatable")
 
 
 # --- filters ---------------------------------------------------------------------------------------
@@ -605,7 +610,7 @@ def cmd_replay(args) -> None:
     """The synthetic faces' recorded eye readings (``events --readings``) through the event logic with ``--feature``
     values: each face's matched / false events, then the totals. Seconds, where measuring again takes minutes."""
     from facemocap.server.features import FeatureOptions
-    options = replace(FeatureOptions(), **dict(args.feature))
+    options = FeatureOptions(**dict(args.feature))
     totals = np.zeros(3, int)
     with open(args.readings) as f:
         for line in f:
@@ -660,14 +665,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--closure-lead", type=float, default=None, metavar="L",
                    help="append to each synthetic face's loop a long closure of both eyes, one eye shutting L s "
                         "before the other (default: none)")
-    p.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
-                   help="a FeatureOptions value for this measurement (e.g. wink_min_s=0.3); repeatable")
+    _add_feature_option(p)
     p.add_argument("--readings", metavar="PATH", help="keep the synthetic faces' eye readings here, for replay")
     p.set_defaults(func=cmd_events)
     p = sub.add_parser("replay")
     p.add_argument("readings", help="a file from events --readings")
-    p.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature_option,
-                   help="a FeatureOptions value for the replay (e.g. wink_min_s=0.3); repeatable")
+    _add_feature_option(p)
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("synthetic")
     p.add_argument("--seed", type=int, default=0)

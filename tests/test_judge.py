@@ -83,6 +83,9 @@ def test_feature_values_reach_both_event_measurements_and_a_mixed_out_is_refused
     s = judge.summary({"events-closure": [{"clip": "synthetic", "seed": 0, "true_eye_episodes": 6, "matched": 5,
                                            "false_events": 1, "events": []}]})
     assert s["events_closure"] == "5 / 1 of 6 (1 faces)"
+    with pytest.raises(SystemExit):                                 # refused before anything runs
+        judge.main(["--out", str(tmp_path / "typo"), "--feature", "wink_min=0.3"])
+    assert not (tmp_path / "typo").exists()
     if not judge.AFW.is_dir():
         pytest.skip(f"needs ../shared/data beside the repo (not at {judge.SHARED})")
     (tmp_path / "pair.json").write_text(json.dumps({"model": None, "eye_model": None, "renders": None}))

@@ -40,9 +40,15 @@ VIDEOS = SHARED / "videos"
 VIDEO_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")
 EVENT_CLIPS = ("d3", "d18", "WDA_AlexandriaOcasioCortez_000")    # the rules' row (a); d13 is read on its own
 EYE_MEASURES = ("leftEyeWid", "rightEyeWid")
-
-
 CLOSURE_LEAD = 0.2                # s: d3's closure at 210 reads one eye shut 0.2 s before the other
+
+
+def _feature(text: str) -> str:
+    """``--feature NAME=VALUE`` as given, once measure's own parser accepts it (a typo fails here, not minutes into a
+    run, in the events' subprocess)."""
+    from facemocap.server.measure import _feature_option
+    _feature_option(text)
+    return text
 
 
 def _events(model: str | None, eye_model: str | None, seeds: int, features: tuple[str, ...] = (),
@@ -139,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--eye-model", help="eye stage (default: the packaged one; none: off)")
     ap.add_argument("--renders", type=Path, help="held-out renders (tools/synth_set.py), read with labelled boxes")
     ap.add_argument("--synthetic-seeds", type=int, default=10, help="synthetic faces for the events (default 10)")
-    ap.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE",
+    ap.add_argument("--feature", action="append", default=[], metavar="NAME=VALUE", type=_feature,
                     help="a FeatureOptions value for the event measurements (measure events --feature); repeatable")
     ap.add_argument("--only", help="comma-separated measurement names (default: all)")
     ap.add_argument("--jobs", type=int, default=2, help="measurements run side by side (default 2)")
