@@ -11,10 +11,11 @@ stage EK23 from EK2 and EK3 (docs/model.md).
 
 Exported models average the same way (``average_models``), for a lineage whose checkpoints are gone (they stay out
 of git; the shipped .onnx is then the one copy): their weights are the ones export folded each BatchNorm into, a
-network of the same function class, so their mean is the soup of the folded networks. Session 37 made FK23 so:
+network of the same function class, so their mean is the soup of the folded networks. Session 37 made FK23 so (it
+failed its rule and was not kept):
 
-    python -m facemocap.tools.average_checkpoints facemocap/models/landmarks.onnx candidates/FK3.onnx \\
-        --out candidates/FK23.onnx
+    python -m facemocap.tools.average_checkpoints facemocap/models/landmarks.onnx runs/s37/FK3.onnx \\
+        --out runs/s37/FK23.onnx
 """
 
 from __future__ import annotations
