@@ -563,6 +563,10 @@ def retest_summary(episodes, reports: list[dict]) -> dict:
             "false_mean": float(false.mean()), "false_range": [int(false.min()), int(false.max())], "episodes_found": found}
 
 
+# A synthetic face's event counts, in the order the totals over faces add them up.
+EVENT_COUNTS = ("true_eye_episodes", "matched", "false_events")
+
+
 def cmd_events(args) -> None:
     """Blink/wink events on the labelled real clips, then on the synthetic source (the daemon's defaults).
     ``--moves``: each real clip also under every EVENT_MOVES move, and a summary line per clip.
@@ -587,7 +591,7 @@ def cmd_events(args) -> None:
         _synthetic_events(args, totals, kept)
     if args.synthetic_seeds > 1:
         print(json.dumps({"clip": "synthetic", "seeds": args.synthetic_seeds,
-                          **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
+                          **dict(zip(EVENT_COUNTS, map(int, totals)))}))
 
 
 def _synthetic_events(args, totals: np.ndarray, kept) -> None:
@@ -597,7 +601,7 @@ def _synthetic_events(args, totals: np.ndarray, kept) -> None:
         face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint,
                              closure_lead=args.closure_lead)
         report = synthetic_report(_pipeline(args), face, face.frames)
-        totals += [report["true_eye_episodes"], report["matched"], report["false_events"]]
+        totals += [report[k] for k in EVENT_COUNTS]
         if kept is not None:
             kept.write(json.dumps({"seed": seed, **{k: report[k] for k in ("fps", "episode_frames", "readings")}}) + "\n")
         print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}),
@@ -621,7 +625,7 @@ def cmd_replay(args) -> None:
             totals += [len(episodes), matched, len(found) - matched]
             print(json.dumps({"seed": face["seed"], "true_eye_episodes": len(episodes), "matched": matched,
                               "false_events": len(found) - matched, "events": [f"{e}@{i}" for e, i in found]}))
-    print(json.dumps({"faces": "all", **dict(zip(("true_eye_episodes", "matched", "false_events"), map(int, totals)))}))
+    print(json.dumps({"faces": "all", **dict(zip(EVENT_COUNTS, map(int, totals)))}))
 
 
 # --- entry -----------------------------------------------------------------------------------------

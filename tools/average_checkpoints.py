@@ -104,12 +104,13 @@ def average_models(models: list[onnx.ModelProto]) -> onnx.ModelProto:
 
 
 def _average_onnx(paths: list[Path], out: Path) -> None:
-    model = average_models([onnx.load(str(p)) for p in paths])
+    files = [p.read_bytes() for p in paths]
+    model = average_models([onnx.load_model_from_string(b) for b in files])
     out.parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, str(out))
     cards = [json.loads(p.with_suffix(".json").read_text()) if p.with_suffix(".json").exists() else {} for p in paths]
     card = {**cards[-1], "bytes": out.stat().st_size, "averaged_from": [str(p) for p in paths],
-            "averaged_sha256": [hashlib.sha256(p.read_bytes()).hexdigest() for p in paths],
+            "averaged_sha256": [hashlib.sha256(b).hexdigest() for b in files],
             "training": [c.get("training") for c in cards], "validation_synthetic": None}
     out.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
 

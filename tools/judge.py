@@ -101,6 +101,12 @@ def _run(job: tuple) -> None:
     tmp.replace(path)                                  # a killed job leaves no half file
 
 
+def _faces_tally(reports: list[dict]) -> str:
+    """Synthetic faces' event reports summed: "matched / false of episodes (N faces)"."""
+    return (f"{sum(r['matched'] for r in reports)} / {sum(r['false_events'] for r in reports)} "
+            f"of {sum(r['true_eye_episodes'] for r in reports)} ({len(reports)} faces)")
+
+
 def summary(results: dict[str, object]) -> dict:
     """The figures the ship rules read, from the measurements' files."""
     out: dict = {}
@@ -118,13 +124,11 @@ def summary(results: dict[str, object]) -> dict:
                                           for e, share in retest[c]["episodes_found"].items() if share < 1},
             "unmoved": {c: f"{r['matched']} / {r['false_events']} of {r['episodes']}" for c, r in unmoved.items()},
             "synthetic_seed0": f"{synthetic[0]['matched']} / {synthetic[0]['false_events']} of {synthetic[0]['true_eye_episodes']}",
-            "synthetic_seeds": f"{sum(r['matched'] for r in synthetic)} / {sum(r['false_events'] for r in synthetic)} "
-                               f"of {sum(r['true_eye_episodes'] for r in synthetic)} ({len(synthetic)} faces)",
+            "synthetic_seeds": _faces_tally(synthetic),
         }
     closure = [r for r in results.get("events-closure") or [] if "events" in r]
     if closure:
-        out["events_closure"] = (f"{sum(r['matched'] for r in closure)} / {sum(r['false_events'] for r in closure)} "
-                                 f"of {sum(r['true_eye_episodes'] for r in closure)} ({len(closure)} faces)")
+        out["events_closure"] = _faces_tally(closure)
     videos = {c: results[f"video-{c}"] for c in VIDEO_CLIPS if results.get(f"video-{c}")}
     if len(videos) == len(VIDEO_CLIPS):
         corr = {f"{c}:{k}": v["measures"][k]["correlation"] for c, v in videos.items() for k in EYE_MEASURES}
