@@ -622,9 +622,10 @@ def cmd_replay(args) -> None:
             episodes = [tuple(e) for e in face["episode_frames"]]
             found = replay_events(face["readings"], face["fps"], options)
             matched = match_events(episodes, found)
-            totals += [len(episodes), matched, len(found) - matched]
-            print(json.dumps({"seed": face["seed"], "true_eye_episodes": len(episodes), "matched": matched,
-                              "false_events": len(found) - matched, "events": [f"{e}@{i}" for e, i in found]}))
+            counts = (len(episodes), matched, len(found) - matched)
+            totals += counts
+            print(json.dumps({"seed": face["seed"], **dict(zip(EVENT_COUNTS, counts)),
+                              "events": [f"{e}@{i}" for e, i in found]}))
     print(json.dumps({"faces": "all", **dict(zip(EVENT_COUNTS, map(int, totals)))}))
 
 
