@@ -225,6 +225,51 @@ def test_render_train_resume_export_load(tmp_path):
     assert 0.0 <= result.face_confidence <= 1.0
 
 
+def test_a_larger_input_renders_larger_faces_and_fine_tunes_from_the_shipped_model(tmp_path):
+    """Session 40's resolution test: 112 px renders (the canvas and faces scaled, the crops still ~1:1), a net
+    resized from the shipped 80 px model that reads them far better than the mean shape does, and its control
+    at 80 px trained on the same crops shrunk; both export with their own input size."""
+    from facemocap.server.landmarks import default_model_path
+    from facemocap.tools.train_landmarks import LandmarkNet, nme, to_tensor
+    small = render_dataset.make_samples(3, "train", 1, size=80)
+    large = render_dataset.make_samples(3, "train", 1, size=112)
+    assert small[0][0].shape == (80, 80) and large[0][0].shape == (112, 112)
+    # the same face and crop placements: the labels agree in crop-normalised units
+    assert np.abs(small[0][1] - large[0][1]).max() < 1e-4
+    assert render_dataset.zoomed(render_dataset.FACE_PX, 112) == (56, 87)
+
+    data = tmp_path / "data"
+    render_dataset.main(["--out", str(data), "--count", "4", "--val-count", "24", "--workers", "1", "--size", "112"])
+    meta = json.loads((data / "dataset.json").read_text())
+    assert meta["input_size"] == 112 and meta["canvas"] == 179 and meta["face_px"] == [56, 87]
+    with np.load(data / "val" / "shard_00000.npz") as z:
+        pos = z["conf"] > 0.5
+        images, points = z["images"][pos], z["points"][pos]
+    shipped = export_onnx.net_from_onnx(default_model_path(), to_tensor(images))
+    resized = shipped.resized(112).eval()
+    assert resized.input_size == 112 and resized.points.in_features == 48 * 7 * 7
+    with torch.no_grad():
+        read = resized(to_tensor(images))[0].numpy()
+    mean_shape = np.broadcast_to(resized.mean_shape.numpy().reshape(68, 2), points.shape)
+    assert nme(read, points).mean() < 0.7 * nme(mean_shape, points).mean()
+    with pytest.raises(ValueError):
+        LandmarkNet(80, head="local").resized(112)
+
+    common = [f"--data={data}", f"--init={default_model_path()}", "--batch_size=8", "--eval_every_s=1e9",
+              "--max_steps=1", "--wing_px=80"]
+    for size in (112, 80):
+        run = tmp_path / f"run{size}"
+        train_landmarks.main(common + [f"--out={run}", f"--input_size={size}"])
+        card = export_onnx.export(run / "ckpt.pt", run / "lm.onnx")
+        assert card["onnx_vs_torch_max_abs"] < export_onnx.TOLERANCE
+        model = LandmarkModel.load(run / "lm.onnx")
+        assert model.info.input_size == size
+        result = model.predict(np.full((160, 160, 3), 128, np.uint8), (80, 80), 100.0)
+        assert result.points.shape == (68, 2) and np.isfinite(result.points).all()
+    with pytest.raises(SystemExit):
+        train_landmarks.main(common + [f"--out={tmp_path / 'no'}", "--input_size=128"])
+
+
 def test_eye_renders_can_range_from_one_to_one_to_a_webcams_shrink():
     """``--eye-face-px 60 300`` (EK): faces from 60 px (the eye ~10 px wide, cut about 1:1 into the 32 px crop) to 300 px
     (the eye ~50 px, shrunk 3x like the real clips' 36-58 px eyes), log-uniform, on a canvas that keeps the eyes inside."""

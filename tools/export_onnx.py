@@ -194,6 +194,8 @@ def net_from_onnx(path: Path, calibration: torch.Tensor) -> LandmarkNet:
         bn.weight.data.copy_(torch.sqrt(var + bn.eps))
         bn.bias.data.copy_(mean + bn.folded_bias)
 
+    if calibration.shape[-1] != net.input_size:    # (crops for a net of another input size: session 40)
+        calibration = torch.nn.functional.interpolate(calibration, size=(net.input_size,) * 2, mode="area")
     hooks = []
     with torch.no_grad():
         for (conv, bn), node in zip(pairs, convs):

@@ -40,6 +40,8 @@ CROPS_PER_RENDER = 2     # two crop placements per render: rendering costs ~100x
 NEGATIVE_FRACTION = 0.15 # share of renders whose crops are negatives
 CANVAS = 128             # render size (the cost grows with the face size, less with the canvas)
 FACE_PX = (40, 62)       # tight-box width of the rendered face; the 80 px crop then resamples ~1:1
+# The pixel sizes here are for INPUT_SIZE crops; another --size scales the canvas and every face size with it
+# (``zoomed``), so that its crops resample ~1:1 too (session 40: does a larger input read real faces better?).
 NEG_FACE_PX = (26, 44)   # negatives: a smaller face, placed off-centre to leave background around it
 LOOKALIKE_FRACTION = 0.5 # share of negative renders whose first crop is on a face-sized non-face (v0.9.0's
                          # recipe; v0.10.0 is trained with --lookalikes 0: they cost real faces confidence)
@@ -95,6 +97,11 @@ def face_box(pts: np.ndarray) -> tuple[np.ndarray, float]:
     return np.array(center), side
 
 
+def zoomed(px, size: int):
+    """A pixel size, or a tuple of them, given for INPUT_SIZE crops, for crops of ``size``."""
+    return tuple(round(v * size / INPUT_SIZE) for v in px) if isinstance(px, tuple) else px * size / INPUT_SIZE
+
+
 def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator, crop_scale: float):
     """(center, side, angle, shift, scale, angle_err) of one crop of the given kind.
 
@@ -118,7 +125,7 @@ def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator,
         return box_c + shift * box_side * unit, nominal * scale, angle_err, shift, scale, angle_err
     what, angle_err = rng.integers(3), rng.normal(0, 20)
     if what == 0:     # far off: a crop of a plausible face size whose centre is away from this face
-        side = crop_scale * rng.uniform(40, 64)
+        side = crop_scale * rng.uniform(40, 64) * canvas / CANVAS
         for _ in range(20):   # prefer centres inside the canvas, at least 0.55 crop sides away
             c = rng.uniform(0.2, 0.8, 2) * canvas
             if np.linalg.norm(c - box_c) >= 0.55 * side:
@@ -157,24 +164,25 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     from facemocap.synth.scene import light_of
 
     rng = np.random.default_rng([seed, SPLITS[split], index])
+    canvas = zoomed((CANVAS,), size)[0]
     negative = rng.random() < NEGATIVE_FRACTION
     params = sample_face(rng)
     if negative:
-        face_px = int(rng.integers(*NEG_FACE_PX))
-        center = tuple(CANVAS / 2 + rng.choice([-1, 1], 2) * rng.uniform(0.2, 0.32, 2) * CANVAS)
+        face_px = int(rng.integers(*zoomed(NEG_FACE_PX, size)))
+        center = tuple(canvas / 2 + rng.choice([-1, 1], 2) * rng.uniform(0.2, 0.32, 2) * canvas)
         kinds = [KIND_NEGATIVE] * CROPS_PER_RENDER
     else:
-        face_px = int(rng.integers(*FACE_PX))
-        center = tuple(CANVAS / 2 + rng.normal(0, 4, 2))
+        face_px = int(rng.integers(*zoomed(FACE_PX, size)))
+        center = tuple(canvas / 2 + rng.normal(0, zoomed(4, size), 2))
         kinds = [KIND_TRACK, KIND_DETECT][:CROPS_PER_RENDER]
         # Its own stream, like the backdrop's: which renders are acquisitions leaves the face's draws alone.
         if acquire_fraction and np.random.default_rng([seed, SPLITS[split], index, 2]).random() < acquire_fraction:
             face_px = round(face_px * ACQUIRE_SHRINK)
             kinds = [KIND_ACQUIRE, KIND_DETECT][:CROPS_PER_RENDER]
     # Its own stream: which render gets a photo, and the view, leave the face's draws alone.
-    backdrop = photo_backdrop(CANVAS, CANVAS, np.random.default_rng([seed, SPLITS[split], index, 1]),
+    backdrop = photo_backdrop(canvas, canvas, np.random.default_rng([seed, SPLITS[split], index, 1]),
                               photos_in(photos), photo_fraction) if photos else None
-    img, pts, info = render(params, width=CANVAS, height=CANVAS, face_px=face_px, center=center, rng=rng,
+    img, pts, info = render(params, width=canvas, height=canvas, face_px=face_px, center=center, rng=rng,
                             background=backdrop)
     pts = np.asarray(pts, np.float32)
     decoy = None
@@ -182,8 +190,8 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
         "hand" if rng.random() < hand_fraction else None
     if what:
         # On the side of the canvas away from the face, which sits near a corner.
-        px = float(rng.uniform(*LOOKALIKE_PX))
-        at = CANVAS / 2 - (np.asarray(center) - CANVAS / 2) * rng.uniform(0.6, 1.0, 2)
+        px = float(rng.uniform(*zoomed(LOOKALIKE_PX, size)))
+        at = canvas / 2 - (np.asarray(center) - canvas / 2) * rng.uniform(0.6, 1.0, 2)
         if what == "lookalike":
             img = draw_lookalike(img, at, px, params.look.skin, rng)
         else:
@@ -193,15 +201,15 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
             there = (pts - box_c) * (px / box_side) + at
             img, cover = draw_hand(img.astype(np.float32) / 255.0, there, params.look.skin, rng, light_of(params.lighting))
             img = np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
-            yy, xx = np.mgrid[0:CANVAS, 0:CANVAS]
+            yy, xx = np.mgrid[0:canvas, 0:canvas]
             ys, xs = np.nonzero((cover > 0.5) & (np.hypot(xx - at[0], yy - at[1]) < px))
             if len(xs):
-                at = np.clip([xs.mean(), ys.mean()], px / 2, CANVAS - px / 2)
+                at = np.clip([xs.mean(), ys.mean()], px / 2, canvas - px / 2)
         decoy = (at, px)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     out = []
     for n, kind in enumerate(kinds):
-        c, side, angle, shift, scale, angle_err = placement(kind, pts, CANVAS, rng, crop_scale)
+        c, side, angle, shift, scale, angle_err = placement(kind, pts, canvas, rng, crop_scale)
         if decoy is not None and n == 0:   # the crop a detector or the search would make on it
             at, px = decoy
             c, side = at + rng.normal(0, 0.05 * px, 2), crop_scale * px * np.exp(rng.normal(0, 0.1))
@@ -403,8 +411,8 @@ def main(argv: list[str] | None = None) -> int:
             "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
             "photo_fraction": args.photo_share if photos else 0.0, "photos": photos_digest if photos else None,
             "acquire_fraction": 0.0 if eyes else args.acquire,
-            "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else CANVAS,
-            "face_px": list(args.eye_face_px or EYE_FACE_PX) if eyes else list(FACE_PX),
+            "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else zoomed((CANVAS,), args.size)[0],
+            "face_px": list(args.eye_face_px or EYE_FACE_PX) if eyes else list(zoomed(FACE_PX, args.size)),
             "hidden_eyes": args.hidden_eyes if eyes else None,
             "renderer": renderer_version(), "channels": "gray"}
     meta_path = args.out / "dataset.json"

@@ -38,7 +38,11 @@ lr = 3e-3
 min_lr_frac = 0.02
 warmup_steps = 300
 weight_decay = 1e-4
-wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels
+wing_w, wing_eps = 10.0, 2.0  # wing loss, in crop pixels...
+wing_px = 0                   # ...of a crop this many pixels wide (0: the net's input), so that nets of other input sizes
+                              # can be trained with the same loss of the same normalised errors
+input_size = 0                # the net's input side (0: the data's). Smaller than the data's: each crop is shrunk to it
+                              # after augmentation (INTER_AREA), the same crops at a lower resolution (session 40's control)
 eye_weight = 2.5              # loss weight of the eye points 36-47 (lid gaps are a few pixels: blinks)
 lid_weight = 0.0              # weight of the lid-gap loss (upper minus lower lid points, see lid_gap_loss)
 conf_weight = 1.0             # weight of the confidence (face-in-crop) loss
@@ -170,6 +174,21 @@ class LandmarkNet(nn.Module):
         if head == "fc":     # (after the confidence's init, as before the local head: a seed gives the same net)
             nn.init.normal_(self.points.weight, std=1e-3)
             nn.init.zeros_(self.points.bias)
+
+    def resized(self, input_size: int) -> "LandmarkNet":
+        """This net for another input side: the convolutions as they are, the fc head's weights resampled from
+        the old S/16 grid to the new one (bilinear, corners to corners) and scaled by the ratio of the grids'
+        cells, so that a final map resampled the same way gives the same points (a fine-tune's start)."""
+        if self.head != "fc":
+            raise ValueError("only the fc head can be resized (the local head's cells are the S/8 grid)")
+        net = LandmarkNet(input_size, self.width, n_points=self.n_points, extra=self.extra, head=self.head)
+        state = self.state_dict()
+        n, m = self.input_size // 16, input_size // 16
+        w = state["points.weight"].reshape(-1, self.squeeze[0].out_channels, n, n)
+        w = F.interpolate(w, size=(m, m), mode="bilinear", align_corners=True) * (n * n / (m * m))
+        state["points.weight"] = w.reshape(w.shape[0], -1)
+        net.load_state_dict(state)
+        return net
 
     def _rebuilt(self, extra: int, head: str) -> tuple["LandmarkNet", list[str]]:
         net = LandmarkNet(self.input_size, self.width, n_points=self.n_points, extra=extra, head=head)
@@ -490,12 +509,19 @@ def main(argv: list[str] | None = None) -> int:
     data_dir, out_dir = Path(cfg["data"]), Path(cfg["out"])
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = json.loads((data_dir / "dataset.json").read_text())
-    size = int(meta["input_size"])
+    data_size = int(meta["input_size"])
+    size = cfg["input_size"] or data_size
+    if size > data_size:
+        raise SystemExit(f"input_size {size} is larger than the data's crops ({data_size} px)")
+    shrink = (lambda images: images) if size == data_size else \
+        (lambda images: np.stack([cv2.resize(x, (size, size), interpolation=cv2.INTER_AREA) for x in images]))
+    wing_scale = cfg["wing_px"] or size
     task = meta.get("task", "face")
     spec = TASKS[task]
 
     train_shards = load_split(data_dir / "train", {})
     val = stack(load_split(data_dir / "val", {}))
+    val["images"] = shrink(val["images"])
     if not train_shards:
         raise SystemExit(f"no training shards in {data_dir / 'train'}")
     train = stack(train_shards)
@@ -504,8 +530,9 @@ def main(argv: list[str] | None = None) -> int:
     def augmented(idx: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Training samples ``idx`` as the network sees them (``augment``; detector and acquisition crops flagged)."""
         detect = np.isin(train["info"][idx, INFO_KEYS.index("kind")], (KIND_DETECT, KIND_ACQUIRE)) if task == "face" else None
-        return augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect, meta["crop_scale"],
-                       spec["flip"], cfg["noise_negatives"], cfg["detail"], cfg["restyle"])
+        images, points = augment(train["images"][idx], train["points"][idx], train["conf"][idx], rng, detect,
+                                 meta["crop_scale"], spec["flip"], cfg["noise_negatives"], cfg["detail"], cfg["restyle"])
+        return shrink(images), points
 
     rng0 = np.random.default_rng([cfg["seed"], 1 << 20])   # set-up draws, apart from the training stream
     if ckpt_path.exists():
@@ -529,6 +556,9 @@ def main(argv: list[str] | None = None) -> int:
         net = LandmarkNet(size, cfg["width"], train["points"][positives].mean(axis=0), spec["n_points"], cfg["extra"],
                           cfg["head"])
         state, step, elapsed, seen = None, 0, 0.0, 0
+    if state is None and net.input_size != size:
+        print(f"resizing the net's input: {net.input_size} -> {size} px", flush=True)
+        net = net.resized(size)
     if state is None and cfg["extra"] > net.extra:             # (a resumed run keeps its shape)
         print(f"growing the net: {net.extra} -> {cfg['extra']} residual blocks at S/8 and S/16", flush=True)
         net = net.grown(cfg["extra"])
@@ -582,12 +612,12 @@ def main(argv: list[str] | None = None) -> int:
         pred, logit, cell_logits, estimates = net.forward_maps(to_tensor(images))
         target = torch.from_numpy(points)
         positive = torch.from_numpy(conf_t > 0.5)
-        lm = wing_loss(pred * size, target * size, cfg["wing_w"], cfg["wing_eps"], point_weight)
+        lm = wing_loss(pred * wing_scale, target * wing_scale, cfg["wing_w"], cfg["wing_eps"], point_weight)
         if cell_logits is not None:
-            lm = lm + cfg["local_weight"] * local_head_loss(cell_logits, estimates, target, net.local.centres, size,
+            lm = lm + cfg["local_weight"] * local_head_loss(cell_logits, estimates, target, net.local.centres, wing_scale,
                                                             cfg["wing_w"], cfg["wing_eps"], point_weight)
         if cfg["lid_weight"]:
-            lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * size, target * size, cfg["wing_eps"], lids)
+            lm = lm + cfg["lid_weight"] * lid_gap_loss(pred * wing_scale, target * wing_scale, cfg["wing_eps"], lids)
         lm = (lm * positive).sum() / positive.sum().clamp(min=1)
         # the confidence's target: the shard's conf_t (a face fills the crop; 1 for an eye crop; it also picks the
         # positives above), or with eye_open whether the eye is open
