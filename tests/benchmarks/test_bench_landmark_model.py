@@ -35,8 +35,9 @@ def test_bench_model_inference_one_thread(benchmark, model, path):
     options.intra_op_num_threads = options.inter_op_num_threads = 1
     session = ort.InferenceSession(model.info.path if path == "packaged" else path, options,
                                    providers=["CPUExecutionProvider"])
-    s = model.info.input_size
-    c = 1 if model.info.channels == "gray" else 3
+    info = model.info if path == "packaged" else LandmarkModel.load(path, threads=1, eyes=False).info   # its own size
+    s = info.input_size
+    c = 1 if info.channels == "gray" else 3
     x = np.random.default_rng(0).standard_normal((1, c, s, s)).astype(np.float32)
     pts, conf = benchmark(lambda: session.run(["landmarks", "confidence"], {"image": x}))
     assert pts.shape == (1, 68, 2) and conf.shape == (1, 1)
