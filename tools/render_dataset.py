@@ -102,6 +102,11 @@ def zoomed(px, size: int):
     return tuple(round(v * size / INPUT_SIZE) for v in px) if isinstance(px, tuple) else px * size / INPUT_SIZE
 
 
+def canvas_for(size: int) -> int:
+    """The face task's render side for crops of ``size`` (CANVAS at INPUT_SIZE)."""
+    return zoomed((CANVAS,), size)[0]
+
+
 def placement(kind: int, pts: np.ndarray, canvas: int, rng: np.random.Generator, crop_scale: float):
     """(center, side, angle, shift, scale, angle_err) of one crop of the given kind.
 
@@ -164,7 +169,7 @@ def make_samples(seed: int, split: str, index: int, size: int = INPUT_SIZE, crop
     from facemocap.synth.scene import light_of
 
     rng = np.random.default_rng([seed, SPLITS[split], index])
-    canvas = zoomed((CANVAS,), size)[0]
+    canvas = canvas_for(size)
     negative = rng.random() < NEGATIVE_FRACTION
     params = sample_face(rng)
     if negative:
@@ -411,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
             "lookalike_fraction": 0.0 if eyes else args.lookalikes, "hand_fraction": 0.0 if eyes else args.hands,
             "photo_fraction": args.photo_share if photos else 0.0, "photos": photos_digest if photos else None,
             "acquire_fraction": 0.0 if eyes else args.acquire,
-            "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else zoomed((CANVAS,), args.size)[0],
+            "canvas": (EYE_CANVAS if not args.eye_face_px else "grows") if eyes else canvas_for(args.size),
             "face_px": list(args.eye_face_px or EYE_FACE_PX) if eyes else list(zoomed(FACE_PX, args.size)),
             "hidden_eyes": args.hidden_eyes if eyes else None,
             "renderer": renderer_version(), "channels": "gray"}
