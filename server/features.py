@@ -130,6 +130,10 @@ class FeatureOptions:
     # 49/1, 38/5, 32/17 matched/false before, 49/1, 49/1, 48/2 with 0.15), then judged on the clips by a rule written
     # first: the shipped pair 14.8 / 0.2 -> 15.3 / 0.0 a take, d13 unchanged (docs/model.md, session 35).
     wink_margin: float = 0.15
+    # After a wink, both eyes shut and within wink_margin of each other is also a blink (once per episode): a wink that
+    # runs into a long closure, the winking eye reopening only part way between (d3's at 52-56), is a wink and then a
+    # blink to anyone labelling the frames, and its episode never ended. Candidate, docs/capture.md (14).
+    blink_after_wink: bool = False
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300
     min_history: int = 10
@@ -163,7 +167,7 @@ class EyeEvents:
         if self.record is not None:
             self.record.append(None)
         self._closed = {"L": False, "R": False}
-        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "frames", "other_open"}
+        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "blinked", "frames", "other_open"}
 
     @property
     def closure_start(self) -> float | None:
@@ -171,7 +175,8 @@ class EyeEvents:
         return None if self._episode is None else self._episode["start"]
 
     def update(self, t: float, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
-        """Hysteresis per eye; one event per closure episode: 'blink' as soon as both eyes are closed and
+        """Hysteresis per eye; one event per closure episode (two with ``blink_after_wink``: a wink, then a blink
+        once both eyes are closed): 'blink' as soon as both eyes are closed and
         read within ``wink_margin`` of each other, 'wink_<side>' once one eye has been closed ``wink_min_s``
         while the other read open -- its eyeBlink at least ``wink_margin`` below the shut eye's -- on most of
         the episode's frames. The other eye may pass ``close_at`` in a wink (a squint), as long as it stays
@@ -193,12 +198,13 @@ class EyeEvents:
             self._episode = None
             return events
         if self._episode is None:
-            self._episode = {"start": t, "done": False, "frames": 0, "other_open": 0}
+            self._episode = {"start": t, "done": False, "blinked": False, "frames": 0, "other_open": 0}
         ep = self._episode
         apart = blink_left - blink_right             # > 0: the left eye is the more shut
         if closed_l and closed_r and abs(apart) < o.wink_margin:
-            if not ep["done"]:
+            if not ep["blinked"] and (not ep["done"] or o.blink_after_wink):
                 events.append("blink")
+                ep["blinked"] = True
             ep["done"] = True
             return events
         if ep["done"]:

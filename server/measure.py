@@ -47,17 +47,25 @@ def _pipeline(args, **options):
     return Pipeline(PipelineOptions(threads=1, model_path=args.model, **options), model=model)
 
 
-def _feature_option(text: str) -> tuple[str, float | int]:
-    """``NAME=VALUE`` for ``--feature``: NAME a numeric FeatureOptions field, VALUE of its type (int or float)."""
+_BOOLS = {"true": True, "1": True, "false": False, "0": False}
+
+
+def _feature_option(text: str) -> tuple[str, float | int | bool]:
+    """``NAME=VALUE`` for ``--feature``: NAME a numeric or yes/no FeatureOptions field, VALUE of its type (int, float,
+    or true / false)."""
     from facemocap.server.features import FeatureOptions
     name, sep, value = text.partition("=")
-    numeric = {f.name: type(f.default) for f in fields(FeatureOptions) if type(f.default) in (int, float)}
-    if not sep or name not in numeric:
-        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(sorted(numeric))}; got {text!r}")
+    kinds = {f.name: type(f.default) for f in fields(FeatureOptions) if type(f.default) in (int, float, bool)}
+    if not sep or name not in kinds:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE with NAME one of {', '.join(sorted(kinds))}; got {text!r}")
+    if kinds[name] is bool:
+        if value.lower() not in _BOOLS:
+            raise argparse.ArgumentTypeError(f"{name}'s value must be true or false, got {value!r}")
+        return name, _BOOLS[value.lower()]
     try:
-        return name, numeric[name](value)
+        return name, kinds[name](value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{name}'s value must be a{'n integer' if numeric[name] is int else ' number'}, "
+        raise argparse.ArgumentTypeError(f"{name}'s value must be a{'n integer' if kinds[name] is int else ' number'}, "
                                          f"got {value!r}") from None
 
 
@@ -599,14 +607,15 @@ def _synthetic_events(args, totals: np.ndarray, kept) -> None:
     from facemocap.synth import SyntheticFace
     for seed in range(args.synthetic_seeds):
         face = SyntheticFace(width=640, height=480, fps=30, seed=seed, wink_squint=args.wink_squint,
-                             closure_lead=args.closure_lead)
+                             closure_lead=args.closure_lead, wink_reopen=args.wink_reopen)
         report = synthetic_report(_pipeline(args), face, face.frames)
         totals += [report[k] for k in EVENT_COUNTS]
         if kept is not None:
             kept.write(json.dumps({"seed": seed, **{k: report[k] for k in ("fps", "episode_frames", "readings")}}) + "\n")
         print(json.dumps({"clip": "synthetic", **({"seed": seed} if args.synthetic_seeds > 1 else {}),
                           **({"wink_squint": args.wink_squint} if args.wink_squint else {}),
-                          **({"closure_lead": args.closure_lead} if args.closure_lead is not None else {}), **{k: report[k] for k in (
+                          **({"closure_lead": args.closure_lead} if args.closure_lead is not None else {}),
+                          **({"wink_reopen": args.wink_reopen} if args.wink_reopen is not None else {}), **{k: report[k] for k in (
             "true_eye_episodes", "detected_events", "matched", "false_events", "events")}}), flush=True)
 
 
@@ -670,6 +679,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--closure-lead", type=float, default=None, metavar="L",
                    help="append to each synthetic face's loop a long closure of both eyes, one eye shutting L s "
                         "before the other (default: none)")
+    p.add_argument("--wink-reopen", type=float, default=None, metavar="R",
+                   help="append instead a wink that runs into a long closure of both eyes, the winking eye reopening "
+                        "to R of its opening for about 0.1 s between (default: none)")
     _add_feature_option(p)
     p.add_argument("--readings", metavar="PATH", help="keep the synthetic faces' eye readings here, for replay")
     p.set_defaults(func=cmd_events)

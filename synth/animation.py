@@ -1,7 +1,8 @@
 """SyntheticFace: the daemon's built-in animated face, with exact ground truth for every frame.
 
 A seamless loop (default 6 s) of head motion, blinks, winks, talking, a wide-open mouth, a smile
-and raised brows, optionally followed by a long closure of both eyes, one eye leading (``closure_lead``).
+and raised brows, optionally followed by a long closure of both eyes, one eye leading (``closure_lead``), or by a
+wink that runs into such a closure (``wink_reopen``).
 Each frame's face is rendered once (into a window around the face, at half resolution, then
 upscaled), kept in memory, and composited over a fixed background, so after the first pass through
 the loop a frame costs about a millisecond (`prerender()` does the first pass up front). Frame i and
@@ -54,13 +55,20 @@ class SyntheticFace:
     CLOSURE_HOLD = 1.5
     CLOSURE_DROOP = 0.25              # the lids' droop as the head bows: open 0.75 of the way before the closure
     CLOSURE_BOW = -25.0               # pitch, degrees (negative: the head bows)
+    # With ``wink_reopen``: in that segment one eye winks WINK_HOLD s, reopens part way for about 0.1 s (REOPEN_RAMP up,
+    # held, down), and shuts again as the other eye shuts: d3's wink at 31-52, its eye open again at 53-55 only, and both
+    # shut from 56 (docs/capture.md (14)).
+    WINK_START = 0.5
+    WINK_HOLD = 0.6
+    REOPEN_RAMP = 0.04
+    BOTH_SHUT_END = 2.5               # both eyes start to reopen here, together
 
     VERSION = 2                       # bump when the cache file's layout changes
 
     def __init__(self, width: int = 640, height: int = 480, fps: float = 30, seed: int = 0,
                  loop_seconds: float = 6.0, face_px: float | None = None, render_scale: float | None = None,
                  cache_dir: str | os.PathLike | None = None, wink_squint: float = 0.0,
-                 closure_lead: float | None = None):
+                 closure_lead: float | None = None, wink_reopen: float | None = None):
         """cache_dir (default: $FACEMOCAP_SYNTH_CACHE if set, else none) keeps the rendered loop on
         disk, so that a second SyntheticFace with the same settings starts at full speed.
         ``wink_squint``: during a wink the open eye closes by this share of the wink (0: stays open, the
@@ -68,7 +76,10 @@ class SyntheticFace:
         dlib's points read it at 0.44 of its open size (docs/model.md, session 35).
         ``closure_lead`` (default None: none): append CLOSURE_SECONDS to the loop, with a long closure of both
         eyes in which one eye (the left for even seeds, the right for odd) shuts this many seconds before the
-        other; both reopen together. The truth calls it one blink, as a person labelling the frames would."""
+        other; both reopen together. The truth calls it one blink, as a person labelling the frames would.
+        ``wink_reopen`` (default None: none; not with ``closure_lead``): append the same 3 s of bowed head, with a wink of
+        one eye (the left for even seeds) that reopens to this share of its opening for about 0.1 s and then shuts with
+        the other eye for about 1.2 s. The truth calls it a wink and then a blink."""
         if width < 64 or height < 64:
             raise ValueError(f"SyntheticFace needs at least 64x64 pixels, got {width}x{height}")
         if not 0.0 <= wink_squint < 0.8:
@@ -77,12 +88,17 @@ class SyntheticFace:
         if closure_lead is not None and not 0.0 <= closure_lead <= self.CLOSURE_HOLD / 2:
             raise ValueError(f"closure_lead must be from 0 to {self.CLOSURE_HOLD / 2} s, got {closure_lead}")
         self.closure_lead = None if closure_lead is None else float(closure_lead)
+        if wink_reopen is not None and not 0.0 <= wink_reopen < 1.0:
+            raise ValueError(f"wink_reopen must be from 0 to under 1 (a share of the eye's opening), got {wink_reopen}")
+        if wink_reopen is not None and closure_lead is not None:
+            raise ValueError("closure_lead and wink_reopen each append the loop's closing segment: give one, not both")
+        self.wink_reopen = None if wink_reopen is None else float(wink_reopen)
         if not fps > 0 or not loop_seconds > 0:
             raise ValueError("fps and loop_seconds must be positive")
         self.width, self.height, self.fps = int(width), int(height), float(fps)
         self.seed = int(seed)
         self.motion_seconds = float(loop_seconds)        # head motion, blinks and winks repeat over this
-        extra = 0.0 if self.closure_lead is None else self.CLOSURE_SECONDS
+        extra = 0.0 if self.closure_lead is None and self.wink_reopen is None else self.CLOSURE_SECONDS
         self.frames = max(1, int(round((loop_seconds + extra) * fps)))
         self.loop_seconds = self.frames / self.fps
         self.face_px = float(face_px) if face_px else 0.36 * min(width, height)
@@ -109,7 +125,8 @@ class SyntheticFace:
         if cache_dir:
             key = json.dumps([self.VERSION, renderer_digest(), self.width, self.height, self.fps, self.seed, self.frames,
                               self.face_px, self.render_scale, *([self.wink_squint] if self.wink_squint else []),
-                              *([["lead", self.closure_lead]] if self.closure_lead is not None else [])])
+                              *([["lead", self.closure_lead]] if self.closure_lead is not None else []),
+                              *([["reopen", self.wink_reopen]] if self.wink_reopen is not None else [])])
             self._cache_file = Path(cache_dir) / f"synthface-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
             self._load()
 
@@ -156,15 +173,34 @@ class SyntheticFace:
         s = self.state(0)
         bow = _bump(u, 0.0, 0.5, 2.0, 0.5)
         droop = self.CLOSURE_DROOP * _bump(u, 0.2, 0.3, 2.0, 0.3)
-        lead = self.closure_lead
-        first = _bump(u, 0.6, 0.12, self.CLOSURE_HOLD, 0.2)
-        second = _bump(u, 0.6 + lead, 0.12, self.CLOSURE_HOLD - lead, 0.2)
+        if self.wink_reopen is None:
+            lead = self.closure_lead
+            first = _bump(u, 0.6, 0.12, self.CLOSURE_HOLD, 0.2)
+            second = _bump(u, 0.6 + lead, 0.12, self.CLOSURE_HOLD - lead, 0.2)
+            closure = "blink" if first > 0 else None
+        else:
+            first, second, closure = self._wink_into_closure(u)
         left, right = (first, second) if self.seed % 2 == 0 else (second, first)
+        if closure == "wink":
+            closure = "wink_left" if self.seed % 2 == 0 else "wink_right"
         pitch = s["pitch"] + self.CLOSURE_BOW * bow
         s.update(t=t, pitch=float(pitch), gaze_pitch=float(-0.3 * pitch),
                  eye_open_left=float((1 - droop) * (1 - left)), eye_open_right=float((1 - droop) * (1 - right)),
-                 closure="blink" if first > 0 else None)
+                 closure=closure)
         return s
+
+    def _wink_into_closure(self, u: float) -> tuple[float, float, str | None]:
+        """``wink_reopen``'s eyes ``u`` s into the segment: how shut the winking and the other eye are (0 open, 1 shut),
+        and what the truth calls the closure ("wink" until the winking eye is back up, then "blink")."""
+        rise, ramp = 0.12, self.REOPEN_RAMP
+        start, fall = self.WINK_START, 0.2
+        reopen_at = start + rise + self.WINK_HOLD                  # the winking eye starts to reopen
+        shut_again = reopen_at + 2 * ramp                          # ... and, back at its top, to shut again
+        wink = _bump(u, start, rise, self.BOTH_SHUT_END - start - rise, fall)
+        first = wink * (1 - self.wink_reopen * _bump(u, reopen_at, ramp, ramp, ramp))
+        second = _bump(u, shut_again, 2 * ramp, self.BOTH_SHUT_END - shut_again - 2 * ramp, fall)
+        closure = None if wink <= 0 else ("wink" if u < shut_again else "blink")
+        return float(first), float(second), closure
 
     def params(self, i: int) -> FaceParams:
         s = self.state(i)

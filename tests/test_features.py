@@ -141,6 +141,27 @@ def test_a_long_closure_that_one_eye_leads_by_a_fifth_of_a_second_is_a_blink():
     assert run_eyes(fx, [(1, 1)] + lead + [(0.0, 0.0)] * 45 + [(1, 1)] * 3) == ["blink"]
 
 
+def test_a_wink_that_runs_into_a_long_closure_is_a_wink_and_then_a_blink_with_blink_after_wink():
+    """d3's wink at 31-52, its eye reopening part way for three frames, then both eyes shut from 56: the wink's episode
+    never ends (the eye stays above open_at), so without ``blink_after_wink`` only the wink is reported
+    (docs/capture.md (14))."""
+    from facemocap.server.features import FeatureOptions
+    # openness 0.6 is eyeBlink 0.57: the eye part way open again, still closed by the hysteresis
+    seq = [(1, 1)] + [(0.0, 1.0)] * 15 + [(0.6, 1.0)] * 3 + [(0.0, 0.0)] * 30 + [(1, 1)] * 3
+    fx = FeatureExtractor()
+    warm(fx)
+    assert run_eyes(fx, seq) == ["wink_left"]
+    fx = FeatureExtractor(FeatureOptions(blink_after_wink=True))
+    warm(fx)
+    assert run_eyes(fx, seq) == ["wink_left", "blink"]
+    # a blink is still one event however long, and a wink whose eye reopens is a wink only
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 0.05)] * 30 + [(1, 1)] * 3, t0=5) == ["blink"]
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3, t0=7) == ["wink_left"]
+    # ... and the wink's open eye squinting less than wink_margin from the shut one is a blink once, not one a frame
+    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(0.0, 0.05), (0.0, 0.5)] * 5 + [(1, 1)] * 3,
+                    t0=9) == ["wink_left", "blink"]
+
+
 def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
     fx = FeatureExtractor()
     warm(fx)

@@ -607,6 +607,38 @@ def test_a_long_closure_with_one_eye_leading_is_one_blink_in_the_truth():
         SyntheticFace(closure_lead=1.0)
 
 
+def test_a_wink_that_runs_into_a_long_closure_is_a_wink_and_then_a_blink_in_the_truth():
+    # d3's wink at 31-52, its eye open again part way at 53-55, then both eyes shut for seconds from 56
+    # (docs/capture.md (14)). The appended segment makes one; the truth calls it a wink, then a blink.
+    from facemocap.synth import SyntheticFace
+    from facemocap.synth.animation import closure_flags
+    plain, face = SyntheticFace(seed=0, fps=30), SyntheticFace(seed=0, fps=30, wink_reopen=0.5)
+    assert face.frames == plain.frames + int(SyntheticFace.CLOSURE_SECONDS * 30)
+    assert all(plain.state(i) == face.state(i) for i in range(0, plain.frames, 7))   # the loop itself is unchanged
+    states = [face.state(i) for i in range(plain.frames, face.frames)]
+    flags = [closure_flags(s) for s in states]
+    wink = [i for i, f in enumerate(flags) if f["wink_left"]]                          # even seed: the left eye winks
+    blink = [i for i, f in enumerate(flags) if f["blink"]]
+    assert not any(f["wink_right"] for f in flags) and wink == list(range(wink[0], wink[-1] + 1))
+    assert blink == list(range(blink[0], blink[-1] + 1)) and wink[-1] < blink[0]
+    assert len(wink) / 30 > 0.6 and len(blink) / 30 > 1.0                           # a wink, then seconds shut
+    between = states[wink[-1] + 1:blink[0]]
+    assert 1 <= len(between) <= 4                                                   # open again about 0.1 s
+    drooped = 1 - SyntheticFace.CLOSURE_DROOP
+    assert max(s["eye_open_left"] for s in between) == pytest.approx(0.5 * drooped, abs=0.02)   # half way
+    assert all(s["eye_open_right"] > 0.7 for s in states[wink[0]:wink[-1] + 1])    # the other eye open in the wink
+    assert max(s["eye_open_right"] for s in states[blink[0] + 2:blink[-1]]) < 0.2   # ... and shut with it after
+    assert min(s["pitch"] for s in states) < plain.state(0)["pitch"] - 20          # the head bows
+    odd = SyntheticFace(seed=1, wink_reopen=0.5)
+    assert closure_flags(odd.state(plain.frames + wink[0]))["wink_right"]          # odd: the right eye winks
+    assert face.state(face.frames) == face.state(0)                                # still a seamless loop
+    for bad in (1.0, -0.1):
+        with pytest.raises(ValueError, match="wink_reopen"):
+            SyntheticFace(wink_reopen=bad)
+    with pytest.raises(ValueError, match="one, not both"):
+        SyntheticFace(wink_reopen=0.5, closure_lead=0.2)
+
+
 def test_the_truth_flags_the_loops_own_blinks_and_winks_as_it_always_did():
     # The flags now follow each closure's kind (closure_flags); on the loop without the long closure they must be
     # the old thresholds, or every earlier synthetic figure would move.
