@@ -134,6 +134,10 @@ class FeatureOptions:
     # runs into a long closure, the winking eye reopening only part way between (d3's at 52-56), is a wink and then a
     # blink to anyone labelling the frames, and its episode never ended. Candidate, docs/capture.md (14).
     blink_after_wink: bool = False
+    # ... once both have stayed so this long without a break: a squinting wink's other eye, as the wink ends, can read
+    # within wink_margin of the shut one for a moment (two false blinks on ten squinting synthetic faces with 0), where
+    # a closure after a wink keeps both shut for seconds. Candidate, docs/capture.md (15).
+    blink_after_wink_hold_s: float = 0.0
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300
     min_history: int = 10
@@ -167,7 +171,7 @@ class EyeEvents:
         if self.record is not None:
             self.record.append(None)
         self._closed = {"L": False, "R": False}
-        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "blinked", "frames", "other_open"}
+        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "blinked", "both_since", "frames", "other_open"}
 
     @property
     def closure_start(self) -> float | None:
@@ -176,7 +180,7 @@ class EyeEvents:
 
     def update(self, t: float, blink_left: float, blink_right: float, seen_open: dict[str, bool]) -> list[str]:
         """Hysteresis per eye; one event per closure episode (two with ``blink_after_wink``: a wink, then a blink
-        once both eyes are closed): 'blink' as soon as both eyes are closed and
+        once both eyes have been closed ``blink_after_wink_hold_s``): 'blink' as soon as both eyes are closed and
         read within ``wink_margin`` of each other, 'wink_<side>' once one eye has been closed ``wink_min_s``
         while the other read open -- its eyeBlink at least ``wink_margin`` below the shut eye's -- on most of
         the episode's frames. The other eye may pass ``close_at`` in a wink (a squint), as long as it stays
@@ -198,15 +202,19 @@ class EyeEvents:
             self._episode = None
             return events
         if self._episode is None:
-            self._episode = {"start": t, "done": False, "blinked": False, "frames": 0, "other_open": 0}
+            self._episode = {"start": t, "done": False, "blinked": False, "both_since": None, "frames": 0, "other_open": 0}
         ep = self._episode
         apart = blink_left - blink_right             # > 0: the left eye is the more shut
         if closed_l and closed_r and abs(apart) < o.wink_margin:
-            if not ep["blinked"] and (not ep["done"] or o.blink_after_wink):
+            if ep["both_since"] is None:
+                ep["both_since"] = t
+            held = t - ep["both_since"] >= o.blink_after_wink_hold_s - 1e-9
+            if not ep["blinked"] and (not ep["done"] or (o.blink_after_wink and held)):
                 events.append("blink")
                 ep["blinked"] = True
             ep["done"] = True
             return events
+        ep["both_since"] = None                      # both shut alike since (for a blink after a wink); broken
         if ep["done"]:
             return events
         left_shut = apart > 0 if closed_l and closed_r else closed_l

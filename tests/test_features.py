@@ -158,8 +158,15 @@ def test_a_wink_that_runs_into_a_long_closure_is_a_wink_and_then_a_blink_with_bl
     assert run_eyes(fx, [(1, 1)] + [(0.0, 0.05)] * 30 + [(1, 1)] * 3, t0=5) == ["blink"]
     assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(1, 1)] * 3, t0=7) == ["wink_left"]
     # ... and the wink's open eye squinting less than wink_margin from the shut one is a blink once, not one a frame
-    assert run_eyes(fx, [(1, 1)] + [(0.0, 1.0)] * 12 + [(0.0, 0.05), (0.0, 0.5)] * 5 + [(1, 1)] * 3,
-                    t0=9) == ["wink_left", "blink"]
+    squint_end = [(1, 1)] + [(0.0, 1.0)] * 12 + [(0.0, 0.05), (0.0, 0.5)] * 5 + [(1, 1)] * 3
+    assert run_eyes(fx, squint_end, t0=9) == ["wink_left", "blink"]
+    # (15): held, a moment of both eyes shut alike after a wink is no blink; seconds of it are, the count starting
+    # again at each break
+    fx = FeatureExtractor(FeatureOptions(blink_after_wink=True, blink_after_wink_hold_s=0.2))
+    warm(fx)
+    assert run_eyes(fx, squint_end) == ["wink_left"]
+    assert run_eyes(fx, seq, t0=4) == ["wink_left", "blink"]
+    assert run_eyes(fx, [(1, 1)] + [(0.05, 0.05)] * 12 + [(1, 1)] * 3, t0=7) == ["blink"]        # no wink: at once
 
 
 def test_one_noisy_frame_of_the_open_eye_does_not_cancel_a_wink():
