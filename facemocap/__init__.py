@@ -9,4 +9,4 @@ Architecture (one folder per part, installed as ``facemocap.<part>``):
 - ``facemocap.tools``    (``tools/``):    dataset rendering, training, export and evaluation.
 """
 
-__version__ = "0.21.0"
+__version__ = "0.22.0"

@@ -21,6 +21,8 @@ def draw_glasses(img, head, e, cam, scene, light):
     for s in (-1, 1):
         c = head.eye_center[s]
         rx, ry = 0.24, 0.17 + 0.03 * (1 - scene.glasses_shape)
+        if scene.glasses_dark:                      # sunglasses are larger and cover the brows' lower edge
+            rx, ry = rx * 1.15, ry * 1.35
         t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         n = 2 + 10 * scene.glasses_shape           # superellipse: round -> rectangular
         ct, st = np.cos(t), np.sin(t)
@@ -36,6 +38,14 @@ def draw_glasses(img, head, e, cam, scene, light):
         cv2.fillPoly(lens, [np.round(p * 4).astype(np.int32)], 1.0, cv2.LINE_AA, shift=2)
     tint = np.array([0.9, 0.95, 1.0], np.float32) * (0.85 + 0.1 * scene.glasses_shape)
     glare = 0.15 * max(0.0, float(light.direction[2] * -1))
+    if scene.glasses_dark:
+        # Dark lenses pass little of the eye behind them and mirror the bright world above: a reflection
+        # that fades from the lens's top to its bottom.
+        tint = tint * (1.0 - scene.glasses_dark) * np.array([1.0, 0.95, 0.85], np.float32)
+        rows = np.flatnonzero(lens.max(axis=1) > 0)
+        if rows.size:
+            ramp = np.clip((rows[-1] - np.arange(img.shape[0])) / max(rows[-1] - rows[0], 1), 0, 1)
+            glare = glare + 0.25 * scene.glasses_dark * ramp[:, None, None].astype(np.float32) ** 2
     out = out * (1 - lens[..., None]) + (out * tint + glare) * lens[..., None]
     for r in rims:
         p = cam.project(r)

@@ -84,6 +84,7 @@ class Scene:
     glasses: bool = False
     glasses_color: tuple = (0.1, 0.1, 0.1)
     glasses_shape: float = 0.5   # 0 round .. 1 rectangular
+    glasses_dark: float = 0.0    # sunglasses: the share of light the lenses stop (0 clear .. 0.97)
     hand: bool = False           # a hand-like occluder over part of the face
     bars: int = 0                # other occluding objects (bars, blobs)
     body: bool = True            # neck and shoulders (off for distractor faces)
@@ -500,12 +501,37 @@ def sample_face(rng: np.random.Generator) -> FaceParams:
     # From the face's own seed, not rng: the faces sampled after this one stay what they were.
     look.caruncle = float(np.random.default_rng([seed, 1]).uniform(0.1, 0.22))
     _frame_head(look, np.random.default_rng([seed, 2]))
+    lighting = _light_like_photos(lighting, np.random.default_rng([seed, 3]))
+    # Sunglasses: a third of the glasses have dark lenses (AFW 0174 was lost in detect mode; the renders' lenses
+    # were all clear). From the face's own seed, like the caruncle.
+    sun = np.random.default_rng([seed, 4])
+    if scene.glasses and sun.random() < SUNGLASSES_SHARE:
+        scene.glasses_dark = float(sun.uniform(0.75, 0.97))
     return FaceParams(ident, expr, look, lighting, scene, yaw, pitch, roll, camera_distance=distance, seed=seed)
+
+
+# Share of faces lit as most photos are (session 37): the key light near the camera's axis (azimuth N(0, PHOTO_AZIMUTH_SD)
+# degrees, elevation -5..30) with more ambient (0.45-0.8). Before, every face's key light came from anywhere within 90
+# degrees of the axis, so the renders' cheeks differed left to right by 0.44 of their mean gray (median; frontal faces
+# 0.50), AFW's validation half's by 0.14 (frontal 0.125); with this share 300 renders give 0.15 (frontal 0.13), and the
+# spread of gray within a cheek over its mean 0.20 (AFW 0.20; before 0.26).
+PHOTO_LIGHT_SHARE = 0.8
+PHOTO_AZIMUTH_SD = 8.0
+
+
+def _light_like_photos(lighting: Lighting, rng: np.random.Generator) -> Lighting:
+    """``lighting``, or for PHOTO_LIGHT_SHARE of faces a key light near the camera's axis and more ambient. From the
+    face's own seed, so every other parameter of every face is unchanged."""
+    if rng.random() >= PHOTO_LIGHT_SHARE:
+        return lighting
+    return replace(lighting, azimuth=float(np.clip(rng.normal(0, PHOTO_AZIMUTH_SD), -90, 90)),
+                   elevation=float(rng.uniform(-5, 30)), ambient=float(rng.uniform(0.45, 0.8)))
 
 
 HEADWEAR_SHARE = 0.3        # faces in a cap, knitted hat, brimmed hat or hood
 HEADWEAR_KINDS, HEADWEAR_P = ("cap", "beanie", "brim", "hood"), (0.3, 0.3, 0.15, 0.25)
 FRAMING_SHARE = 0.4         # long hair that falls beside the cheeks rather than behind the ears
+SUNGLASSES_SHARE = 1 / 3    # of the faces with glasses (session 39: AFW 0174, behind dark lenses)
 
 
 def _frame_head(look: Look, rng: np.random.Generator) -> None:

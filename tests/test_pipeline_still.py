@@ -128,8 +128,12 @@ def test_the_model_finds_a_face_the_cascade_misses_and_nothing_in_blank_images(p
     from facemocap.server.pipeline import confirmed_by, search_faces
     from facemocap.tools.evaluate import point_errors
     from facemocap.tools.synth_set import faces
-    *_, (_, _, image, points, extra) = faces(26)             # held-out render 25: yaw +30 deg
-    assert not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))   # the premise
+    # The premise: the first held-out render that the cascade misses (render 25, yaw +30 deg, until 0.22.0's renderer
+    # and face model, whose confirmations let the cascade find that one; render 3 since).
+    missed = next(((image, points) for _, _, image, points, _ in faces(40)
+                   if not CascadeDetector().detect(image, confirmed_by(packaged, image, 0.5, True))), None)
+    assert missed is not None, "the cascade found every one of 40 held-out renders"
+    image, points = missed
     r = landmarks_for_image(image, model=packaged)
     assert r.points is not None and point_errors(r.points, points).mean() < 0.08
     assert landmarks_for_image(image, model=packaged, search=False).points is None

@@ -653,3 +653,26 @@ def test_the_truth_flags_the_loops_own_blinks_and_winks_as_it_always_did():
             assert flags == {"blink": l < 0.2 and r < 0.2, "wink_left": l < 0.2 <= r, "wink_right": r < 0.2 <= l}
             kinds |= {n for n, v in flags.items() if v}
         assert kinds == {"blink", "wink_left", "wink_right"}
+
+
+def test_sunglasses_darken_the_eyes_behind_them_and_leave_the_labels_and_the_rest():
+    """Dark lenses (Scene.glasses_dark) darken the eye far more than clear ones; labels and the chin do not move."""
+    base = FaceParams()
+    clear = replace(base, scene=replace(base.scene, glasses=True, glasses_dark=0.0))
+    dark = replace(base, scene=replace(base.scene, glasses=True, glasses_dark=0.9))
+    img0, pts, _ = render(clear, 320, 320, face_px=200)
+    img1, pts1, _ = render(dark, 320, 320, face_px=200)
+    assert np.array_equal(pts, pts1)
+    eye = lambda img: np.mean([img[int(y) - 2:int(y) + 3, int(x) - 2:int(x) + 3].mean()
+                               for x, y in pts[36:48]])
+    assert eye(img1) < 0.6 * eye(img0)
+    chin = lambda img: img[int(pts[8][1]) - 12:int(pts[8][1]) - 4, int(pts[8][0]) - 4:int(pts[8][0]) + 4]
+    assert np.array_equal(chin(img0), chin(img1))
+
+
+def test_a_third_of_sampled_glasses_are_sunglasses():
+    faces = [sample_face(np.random.default_rng(s)) for s in range(1500)]
+    worn = [f.scene for f in faces if f.scene.glasses]
+    dark = [s.glasses_dark for s in worn if s.glasses_dark]
+    assert 0.25 < len(dark) / len(worn) < 0.42 and min(dark) >= 0.75
+    assert not any(f.scene.glasses_dark for f in faces if not f.scene.glasses)
