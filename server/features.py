@@ -132,11 +132,13 @@ class FeatureOptions:
     wink_margin: float = 0.15
     # After a wink, both eyes shut and within wink_margin of each other is also a blink (once per episode): a wink that
     # runs into a long closure, the winking eye reopening only part way between (d3's at 52-56), is a wink and then a
-    # blink to anyone labelling the frames, and its episode never ended. Candidate, docs/capture.md (14).
+    # blink to anyone labelling the frames, and its episode never ended. Off: not adopted (docs/capture.md (14), (15));
+    # kept so that replays can judge it again.
     blink_after_wink: bool = False
     # ... once both have stayed so this long without a break: a squinting wink's other eye, as the wink ends, can read
     # within wink_margin of the shut one for a moment (two false blinks on ten squinting synthetic faces with 0), where
-    # a closure after a wink keeps both shut for seconds. Candidate, docs/capture.md (15).
+    # a closure after a wink keeps both shut for seconds. 0.1 s passed the renders; on d3 every model then reported the
+    # blink at frames 50-51, before the closure labelled from 56 (docs/capture.md (15)).
     blink_after_wink_hold_s: float = 0.0
     # Automatic neutral: the recent history it is taken from, and how often it is re-estimated.
     history: int = 300

@@ -105,9 +105,9 @@ def test_synthetic_only_events_skip_the_clips_and_pass_the_squint_on(monkeypatch
     assert all(r["wink_squint"] == 0.5 for r in rows[:2])
 
 
-def test_events_pass_the_wink_into_a_closure_and_yes_no_feature_options_on(monkeypatch, capsys):
-    """``events --wink-reopen R --feature blink_after_wink=true``: each synthetic face gets the wink that runs into a
-    long closure (docs/capture.md (14)), and the pipeline the option; a yes/no option takes true or false only."""
+def _synthetic_faces_recorded(monkeypatch):
+    """``measure events``' synthetic faces without rendering: each face's arguments and each pipeline are kept, and
+    every face reports 6 of 6 matched."""
     from facemocap.server import measure
     made, pipelines = [], []
 
@@ -118,8 +118,15 @@ def test_events_pass_the_wink_into_a_closure_and_yes_no_feature_options_on(monke
     monkeypatch.setattr("facemocap.synth.SyntheticFace", Face)
     real = measure._pipeline
     monkeypatch.setattr(measure, "_pipeline", lambda args: pipelines.append(real(args)) or pipelines[-1])
-    monkeypatch.setattr(measure, "synthetic_report", lambda p, f, n: {"true_eye_episodes": 7, "detected_events": 7,
-                                                                       "matched": 7, "false_events": 0, "events": []})
+    monkeypatch.setattr(measure, "synthetic_report", lambda p, f, n: {"true_eye_episodes": 6, "detected_events": 6,
+                                                                       "matched": 6, "false_events": 0, "events": []})
+    return measure, made, pipelines
+
+
+def test_events_pass_the_wink_into_a_closure_and_yes_no_feature_options_on(monkeypatch, capsys):
+    """``events --wink-reopen R --feature blink_after_wink=true``: each synthetic face gets the wink that runs into a
+    long closure (docs/capture.md (14)), and the pipeline the option; a yes/no option takes true or false only."""
+    measure, made, pipelines = _synthetic_faces_recorded(monkeypatch)
     measure.main(["--eye-model", "none", "events", "--synthetic-only", "--wink-reopen", "0.5",
                   "--feature", "blink_after_wink=true"])
     row = json.loads(capsys.readouterr().out.splitlines()[0])
@@ -135,18 +142,7 @@ def test_events_pass_the_wink_into_a_closure_and_yes_no_feature_options_on(monke
 def test_events_pass_the_long_closure_and_feature_options_on(monkeypatch, capsys):
     """``events --closure-lead L --feature wink_min_s=0.3``: each synthetic face gets the long closure, and the pipeline
     the feature value; a name that is not a numeric FeatureOptions field is refused before anything runs."""
-    from facemocap.server import measure
-    made, pipelines = [], []
-
-    class Face:
-        def __init__(self, **kw):
-            made.append(kw)
-            self.frames = 1
-    monkeypatch.setattr("facemocap.synth.SyntheticFace", Face)
-    real = measure._pipeline
-    monkeypatch.setattr(measure, "_pipeline", lambda args: pipelines.append(real(args)) or pipelines[-1])
-    monkeypatch.setattr(measure, "synthetic_report", lambda p, f, n: {"true_eye_episodes": 6, "detected_events": 6,
-                                                                       "matched": 6, "false_events": 0, "events": []})
+    measure, made, pipelines = _synthetic_faces_recorded(monkeypatch)
     measure.main(["--eye-model", "none", "events", "--synthetic-only", "--closure-lead", "0.2",
                   "--feature", "wink_min_s=0.3", "--feature", "wink_margin=0.2"])
     row = json.loads(capsys.readouterr().out.splitlines()[0])
