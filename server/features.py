@@ -131,9 +131,9 @@ class FeatureOptions:
     # first: the shipped pair 14.8 / 0.2 -> 15.3 / 0.0 a take, d13 unchanged (docs/model.md, session 35).
     wink_margin: float = 0.15
     # After a wink, both eyes shut and within wink_margin of each other is also a blink (once per episode): a wink that
-    # runs into a long closure, the winking eye reopening only part way between (d3's at 52-56), is a wink and then a
-    # blink to anyone labelling the frames, and its episode never ended. Off: not adopted (docs/capture.md (14), (15));
-    # kept so that replays can judge it again.
+    # runs into a long closure, the winking eye read only part way open between (d3's at 53-55, by the 112 px models),
+    # is a wink and then a blink to anyone labelling the frames, and its episode never ended. Off: not adopted
+    # (docs/capture.md (14), (15)); kept so that replays can judge it again.
     blink_after_wink: bool = False
     # ... once both have stayed so this long without a break: a squinting wink's other eye, as the wink ends, can read
     # within wink_margin of the shut one for a moment (two false blinks on ten squinting synthetic faces with 0), where
@@ -173,7 +173,8 @@ class EyeEvents:
         if self.record is not None:
             self.record.append(None)
         self._closed = {"L": False, "R": False}
-        self._episode: dict | None = None    # an eye-closure episode: {"start", "done", "blinked", "both_since", "frames", "other_open"}
+        # an eye-closure episode: {"start", "done", "blinked", "both_since", "frames", "other_open"}
+        self._episode: dict | None = None
 
     @property
     def closure_start(self) -> float | None:
