@@ -142,8 +142,8 @@ def test_a_long_closure_that_one_eye_leads_by_a_fifth_of_a_second_is_a_blink():
 
 
 def test_a_wink_that_runs_into_a_long_closure_is_a_wink_and_then_a_blink_with_blink_after_wink():
-    """d3's wink at 31-52, its eye reopening part way for three frames, then both eyes shut from 56: the wink's episode
-    never ends (the eye stays above open_at), so without ``blink_after_wink`` only the wink is reported
+    """d3's wink at 31-52, its eye open again for three frames but read part way open, then both eyes shut from 56: the
+    wink's episode never ends (the eye stays above open_at), so without ``blink_after_wink`` only the wink is reported
     (docs/capture.md (14))."""
     from facemocap.server.features import FeatureOptions
     # openness 0.6 is eyeBlink 0.57: the eye part way open again, still closed by the hysteresis

@@ -608,8 +608,8 @@ def test_a_long_closure_with_one_eye_leading_is_one_blink_in_the_truth():
 
 
 def test_a_wink_that_runs_into_a_long_closure_is_a_wink_and_then_a_blink_in_the_truth():
-    # d3's wink at 31-52, its eye open again part way at 53-55, then both eyes shut for seconds from 56
-    # (docs/capture.md (14)). The appended segment makes one; the truth calls it a wink, then a blink.
+    # d3's wink at 31-52, its eye open again at 53-55 (read part way open by the 112 px models), then both eyes shut
+    # for seconds from 56 (docs/capture.md (14)). The appended segment makes one; the truth calls it a wink, then a blink.
     from facemocap.synth import SyntheticFace
     from facemocap.synth.animation import closure_flags
     plain, face = SyntheticFace(seed=0, fps=30), SyntheticFace(seed=0, fps=30, wink_reopen=0.5)
